@@ -1,0 +1,14 @@
+//! showtell: learn to detect novel objects by watching one demonstration video.
+//!
+//! Data flows one way through the stage modules:
+//! `video` → `sodc` (seeds → tracks → clusters → dataset) → `detector` → serving.
+//! `synth` makes demonstrations with exact ground truth, `eval` measures every stage, and
+//! `primitives` holds the small typed values they exchange.
+
+pub mod demo;
+pub mod eval;
+pub mod primitives;
+pub mod report;
+pub mod synth;
+pub mod util;
+pub mod video;

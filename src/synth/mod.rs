@@ -1,0 +1,2 @@
+//! Synthetic demonstrations. (placeholder: being written)
+pub mod cli;

@@ -1,0 +1,1 @@
+//! Video input and output: H.264 MP4 and frame folders.
