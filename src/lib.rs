@@ -9,6 +9,7 @@ pub mod demo;
 pub mod eval;
 pub mod primitives;
 pub mod report;
+pub mod sodc;
 pub mod synth;
 pub mod util;
 pub mod video;

@@ -1,0 +1,489 @@
+//! SODC step 3: spatial clustering of boxes per frame, temporal clustering of tracks.
+//!
+//! 3a. Per frame, DBSCAN over the boxes of all tracks with distance 1 − IoU.
+//! 3b. Each track (or each seed's forward+backward pair, see [`ClusterParams::join_directions`])
+//!     becomes a *cluster track*: its set of (frame, cluster label) elements.
+//! 3c. DBSCAN over cluster tracks with distance 1 − Jaccard; each cluster is one object.
+//!
+//! Reading of the paper's min-samples rule ("boxes / (2 × seed frames)"): see [`MinSamples`].
+
+use anyhow::{Result, ensure};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::dbscan::{self, NOISE, Neighborhoods};
+use super::track::TrackSet;
+
+/// How step 3a chooses DBSCAN's `min_samples` for a frame.
+///
+/// The paper sets it to "the number of boxes divided by twice the number of seed frames" without
+/// saying whether "boxes" counts the frame's boxes or the whole video's. With tracks that span
+/// the video, the per-video count is ≈ seeds × frames, so `min_samples` exceeds the number of
+/// boxes any frame has and every box becomes noise; per frame, each seed contributes about one
+/// box, giving `min_samples` ≈ seeds-per-seed-frame / 2. Only the per-frame reading reproduces
+/// the paper's Figure 3 (tested in `tests/sodc_cluster.rs`), so it is the default.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "rule", content = "value")]
+pub enum MinSamples {
+    /// `max(1, ⌊boxes in this frame / (2 × seed frames)⌋)`.
+    PaperPerFrame,
+    /// `max(1, ⌊boxes in the whole video / (2 × seed frames)⌋)`.
+    PaperPerVideo,
+    Fixed(usize),
+}
+
+/// How a DBSCAN-noise box of step 3a enters a cluster track.
+///
+/// Noise boxes must not make unrelated tracks look alike: two tracks that are both "noise" at
+/// frame t did not see the same object. `Distinct` gives every noise box a label of its own, so
+/// it counts in the union of a Jaccard but never in an intersection (it makes a track *less*
+/// similar to the others, which is what an unexplained box should do). `Ignore` drops it, as if
+/// the track had been lost there.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoisePolicy {
+    Distinct,
+    Ignore,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ClusterParams {
+    /// Step 3a eps on 1 − IoU (paper: 0.4).
+    pub frame_eps: f64,
+    pub min_samples: MinSamples,
+    /// Step 3c eps on 1 − Jaccard (paper: 0.4).
+    pub track_eps: f64,
+    /// Step 3c min samples (paper: 2).
+    pub track_min_samples: usize,
+    /// Treat a seed's forward and backward tracks as one cluster track.
+    ///
+    /// The two halves of one seed overlap only at the seed frame, so their Jaccard is ≈ 1/T:
+    /// clustered separately, every object splits into a "before" and an "after" group unless
+    /// grasps span most of the video. Joined, each seed is one whole-video track, which is what
+    /// the paper's "track it forwards and backwards through the whole video" describes.
+    pub join_directions: bool,
+    pub noise: NoisePolicy,
+    /// Groups with fewer cluster tracks than this are dropped.
+    pub min_group_tracks: usize,
+    /// Groups smaller than this fraction of the largest group are dropped: a few false seeds (on
+    /// the hand, on a neighbour) that happen to agree form a small group of their own.
+    pub min_group_fraction: f64,
+}
+
+impl Default for ClusterParams {
+    fn default() -> Self {
+        Self {
+            frame_eps: 0.4,
+            min_samples: MinSamples::PaperPerFrame,
+            track_eps: 0.4,
+            track_min_samples: 2,
+            join_directions: true,
+            noise: NoisePolicy::Distinct,
+            min_group_tracks: 2,
+            min_group_fraction: 0.2,
+        }
+    }
+}
+
+/// Why a cluster track did not become part of an object.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "reason")]
+pub enum Discard {
+    /// DBSCAN noise in step 3c: no other cluster track within eps.
+    Noise { nearest_distance: f64 },
+    /// Part of a group too small to be an object.
+    SmallGroup { group_size: usize, needed: usize },
+    /// No box in any frame.
+    Empty,
+}
+
+/// One cluster track: a seed's joined tracks (or a single track).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Unit {
+    /// Indices into `TrackSet::tracks`.
+    pub tracks: Vec<u32>,
+    pub seed_frame: u32,
+    /// Number of elements (frames with a box) of the cluster track.
+    pub size: usize,
+    /// Step 3c label (`-1` noise).
+    pub label: i32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub discard: Option<Discard>,
+}
+
+/// A consolidated object: a group of cluster tracks, numbered by first grasp.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObjectGroup {
+    /// 0 = first grasped.
+    pub id: u32,
+    /// Indices into [`Clustering::units`].
+    pub units: Vec<u32>,
+    /// Earliest seed frame of the group: when the object was first grasped.
+    pub first_seed_frame: u32,
+    pub num_seed_frames: usize,
+}
+
+/// The outcome of steps 3a–3c, kept whole so a report can show why each track went where.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Clustering {
+    pub params: ClusterParams,
+    pub num_frames: u32,
+    pub num_seed_frames: usize,
+    /// Per frame: `min_samples` used in step 3a.
+    pub frame_min_samples: Vec<usize>,
+    /// Per frame: `(track index, step 3a label)` for every box in that frame.
+    pub frame_labels: Vec<Vec<(u32, i32)>>,
+    pub units: Vec<Unit>,
+    pub objects: Vec<ObjectGroup>,
+    /// Wall time per step, for benchmarks and reports; not serialised (runs must be comparable).
+    #[serde(skip)]
+    pub timings: StageTimings,
+}
+
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StageTimings {
+    pub validate_s: f64,
+    /// Step 3a.
+    pub frames_s: f64,
+    /// Step 3b.
+    pub cluster_tracks_s: f64,
+    /// Step 3c.
+    pub tracks_s: f64,
+}
+
+impl Clustering {
+    /// Step 3a label of `track` in `frame`, if it has a box there.
+    pub fn label_of(&self, frame: u32, track: u32) -> Option<i32> {
+        self.frame_labels
+            .get(frame as usize)?
+            .iter()
+            .find(|(t, _)| *t == track)
+            .map(|(_, l)| *l)
+    }
+}
+
+/// Run steps 3a–3c.
+pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
+    ensure!(
+        (0.0..=1.0).contains(&params.frame_eps) && (0.0..=1.0).contains(&params.track_eps),
+        "eps must be within [0, 1] (got frame_eps {}, track_eps {})",
+        params.frame_eps,
+        params.track_eps
+    );
+    ensure!(
+        params.track_min_samples >= 1,
+        "track_min_samples must be at least 1"
+    );
+    let t_start = std::time::Instant::now();
+    set.validate()?;
+    let mut timings = StageTimings {
+        validate_s: t_start.elapsed().as_secs_f64(),
+        ..Default::default()
+    };
+    let num_frames = set.video.num_frames;
+    let seed_frames = set.seed_frames().len().max(1);
+
+    // Boxes per frame: (track index, box).
+    let mut per_frame: Vec<Vec<(u32, crate::primitives::BBox)>> =
+        vec![Vec::new(); num_frames as usize];
+    for (ti, t) in set.tracks.iter().enumerate() {
+        for p in &t.points {
+            per_frame[p.frame as usize].push((ti as u32, p.bbox));
+        }
+    }
+    let total_boxes: usize = per_frame.iter().map(Vec::len).sum();
+    let frame_min_samples: Vec<usize> = per_frame
+        .iter()
+        .map(|boxes| match params.min_samples {
+            MinSamples::PaperPerFrame => (boxes.len() / (2 * seed_frames)).max(1),
+            MinSamples::PaperPerVideo => (total_boxes / (2 * seed_frames)).max(1),
+            MinSamples::Fixed(k) => k.max(1),
+        })
+        .collect();
+
+    // 3a: per-frame DBSCAN, frames in parallel.
+    let iou_min = 1.0 - params.frame_eps;
+    let frame_labels: Vec<Vec<(u32, i32)>> = per_frame
+        .par_iter()
+        .zip(frame_min_samples.par_iter())
+        .map(|(boxes, &ms)| {
+            let nb = box_neighbors(boxes, iou_min);
+            let labels = dbscan::dbscan(&nb, ms);
+            boxes.iter().map(|(t, _)| *t).zip(labels).collect()
+        })
+        .collect();
+
+    timings.frames_s = t_start.elapsed().as_secs_f64() - timings.validate_s;
+    // 3b: cluster tracks as element bitsets.
+    let mut units = make_units(set, params.join_directions);
+    let (bits, noise_counts, words) = cluster_track_bits(&frame_labels, &units, set.tracks.len());
+    for (u, unit) in units.iter_mut().enumerate() {
+        let ones: usize = bits[u * words..(u + 1) * words]
+            .iter()
+            .map(|w| w.count_ones() as usize)
+            .sum();
+        unit.size = ones
+            + match params.noise {
+                NoisePolicy::Distinct => noise_counts[u],
+                NoisePolicy::Ignore => 0,
+            };
+    }
+
+    timings.cluster_tracks_s =
+        t_start.elapsed().as_secs_f64() - timings.validate_s - timings.frames_s;
+    // 3c: DBSCAN over 1 − Jaccard.
+    let n = units.len();
+    let j_min = 1.0 - params.track_eps;
+    let sizes: Vec<usize> = units.iter().map(|u| u.size).collect();
+    let rows: Vec<(Vec<u32>, f64)> = (0..n)
+        .into_par_iter()
+        .map(|a| {
+            let ra = &bits[a * words..(a + 1) * words];
+            let mut nb = Vec::new();
+            let mut nearest = f64::INFINITY;
+            for b in 0..n {
+                let rb = &bits[b * words..(b + 1) * words];
+                let inter: usize = ra
+                    .iter()
+                    .zip(rb)
+                    .map(|(x, y)| (x & y).count_ones() as usize)
+                    .sum();
+                let union = sizes[a] + sizes[b] - inter;
+                let j = if union == 0 {
+                    0.0
+                } else {
+                    inter as f64 / union as f64
+                };
+                if j >= j_min - 1e-12 && sizes[a] > 0 && sizes[b] > 0 {
+                    nb.push(b as u32);
+                }
+                if b != a {
+                    nearest = nearest.min(1.0 - j);
+                }
+            }
+            (nb, nearest)
+        })
+        .collect();
+    let lists: Vec<Vec<u32>> = rows.iter().map(|(nb, _)| nb.clone()).collect();
+    let labels = dbscan::dbscan(&Neighborhoods::from_lists(&lists), params.track_min_samples);
+
+    timings.tracks_s = t_start.elapsed().as_secs_f64()
+        - timings.validate_s
+        - timings.frames_s
+        - timings.cluster_tracks_s;
+    // Groups, size filter, numbering by first grasp.
+    let num_groups = dbscan::num_clusters(&labels);
+    let mut groups: Vec<Vec<u32>> = vec![Vec::new(); num_groups];
+    for (u, &l) in labels.iter().enumerate() {
+        units[u].label = l;
+        if sizes[u] == 0 {
+            units[u].discard = Some(Discard::Empty);
+        } else if l == NOISE {
+            units[u].discard = Some(Discard::Noise {
+                nearest_distance: rows[u].1,
+            });
+        } else {
+            groups[l as usize].push(u as u32);
+        }
+    }
+    let largest = groups.iter().map(Vec::len).max().unwrap_or(0);
+    let needed = params
+        .min_group_tracks
+        .max((params.min_group_fraction * largest as f64).ceil() as usize);
+    let mut kept: Vec<Vec<u32>> = Vec::new();
+    for g in groups {
+        if g.len() < needed {
+            for &u in &g {
+                units[u as usize].discard = Some(Discard::SmallGroup {
+                    group_size: g.len(),
+                    needed,
+                });
+            }
+        } else {
+            kept.push(g);
+        }
+    }
+    let mut objects: Vec<ObjectGroup> = kept
+        .into_iter()
+        .map(|g| {
+            let mut seeds: Vec<u32> = g.iter().map(|&u| units[u as usize].seed_frame).collect();
+            seeds.sort_unstable();
+            seeds.dedup();
+            ObjectGroup {
+                id: 0,
+                first_seed_frame: seeds[0],
+                num_seed_frames: seeds.len(),
+                units: g,
+            }
+        })
+        .collect();
+    objects.sort_by_key(|o| (o.first_seed_frame, o.units[0]));
+    for (i, o) in objects.iter_mut().enumerate() {
+        o.id = i as u32;
+    }
+
+    Ok(Clustering {
+        params: params.clone(),
+        num_frames,
+        num_seed_frames: seed_frames,
+        frame_min_samples,
+        frame_labels,
+        units,
+        objects,
+        timings,
+    })
+}
+
+/// Neighbourhoods under IoU ≥ `iou_min`.
+///
+/// Prunes with a sweep over boxes sorted by `x0`: a 2-D IoU never exceeds the 1-D IoU of the
+/// x-intervals (nor of the y-intervals), so `b` can only be a neighbour of `a` if their x-overlap
+/// is at least `iou_min × width(a)`, and likewise in y.
+fn box_neighbors(boxes: &[(u32, crate::primitives::BBox)], iou_min: f64) -> Neighborhoods {
+    let n = boxes.len();
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    order.sort_by(|&a, &b| boxes[a as usize].1.x0.total_cmp(&boxes[b as usize].1.x0));
+    let sorted: Vec<[f32; 5]> = order
+        .iter()
+        .map(|&i| {
+            let b = &boxes[i as usize].1;
+            [b.x0, b.y0, b.x1, b.y1, b.area()]
+        })
+        .collect();
+    let tau = iou_min as f32;
+    let mut pairs: Vec<(u32, u32)> = Vec::new();
+    for (k, a) in sorted.iter().enumerate() {
+        let reach = a[2] - tau * (a[2] - a[0]);
+        let min_dy = tau * (a[3] - a[1]);
+        for (m, b) in sorted[k + 1..].iter().enumerate() {
+            if b[0] > reach {
+                break;
+            }
+            let iy = a[3].min(b[3]) - a[1].max(b[1]);
+            if iy < min_dy {
+                continue;
+            }
+            let ix = a[2].min(b[2]) - b[0];
+            if ix <= 0.0 {
+                continue;
+            }
+            let inter = ix * iy;
+            let union = a[4] + b[4] - inter;
+            if union > 0.0 && (inter / union) as f64 >= iou_min - 1e-9 {
+                pairs.push((order[k], order[k + 1 + m]));
+            }
+        }
+    }
+    Neighborhoods::from_pairs(n, &pairs)
+}
+
+fn make_units(set: &TrackSet, join: bool) -> Vec<Unit> {
+    let unit = |tracks: Vec<u32>, seed_frame: u32| Unit {
+        tracks,
+        seed_frame,
+        size: 0,
+        label: NOISE,
+        discard: None,
+    };
+    if !join {
+        return set
+            .tracks
+            .iter()
+            .enumerate()
+            .map(|(i, t)| unit(vec![i as u32], t.seed.frame))
+            .collect();
+    }
+    let mut by_seed: std::collections::BTreeMap<u32, Vec<u32>> = Default::default();
+    for (i, t) in set.tracks.iter().enumerate() {
+        by_seed.entry(t.seed.index).or_default().push(i as u32);
+    }
+    by_seed
+        .into_values()
+        .map(|tracks| {
+            let seed_frame = set.tracks[tracks[0] as usize].seed.frame;
+            unit(tracks, seed_frame)
+        })
+        .collect()
+}
+
+/// Bitset per unit over the global (frame, label) element ids, and the number of noise boxes per
+/// unit (each a distinct element, see [`NoisePolicy`]). Returns `(bits, noise_counts, words)`.
+fn cluster_track_bits(
+    frame_labels: &[Vec<(u32, i32)>],
+    units: &[Unit],
+    num_tracks: usize,
+) -> (Vec<u64>, Vec<usize>, usize) {
+    let mut unit_of_track = vec![0u32; num_tracks];
+    for (u, unit) in units.iter().enumerate() {
+        for &t in &unit.tracks {
+            unit_of_track[t as usize] = u as u32;
+        }
+    }
+    // Global element id = offset of the frame + label.
+    let mut offsets = Vec::with_capacity(frame_labels.len());
+    let mut total = 0usize;
+    for fl in frame_labels {
+        offsets.push(total);
+        total += fl
+            .iter()
+            .map(|(_, l)| (*l + 1).max(0) as usize)
+            .max()
+            .unwrap_or(0);
+    }
+    let words = total.div_ceil(64).max(1);
+    let mut bits = vec![0u64; units.len() * words];
+    let mut noise_counts = vec![0usize; units.len()];
+    for (f, fl) in frame_labels.iter().enumerate() {
+        // A joined unit may have two boxes in its seed frame; count its noise there once.
+        let mut noisy_units: Vec<u32> = Vec::new();
+        for &(t, l) in fl {
+            let u = unit_of_track[t as usize] as usize;
+            if l == NOISE {
+                noisy_units.push(u as u32);
+            } else {
+                let e = offsets[f] + l as usize;
+                bits[u * words + e / 64] |= 1 << (e % 64);
+            }
+        }
+        noisy_units.sort_unstable();
+        noisy_units.dedup();
+        for u in noisy_units {
+            noise_counts[u as usize] += 1;
+        }
+    }
+    (bits, noise_counts, words)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::primitives::BBox;
+
+    #[test]
+    fn sweep_neighbors_equal_brute_force() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..20 {
+            let boxes: Vec<(u32, BBox)> = (0..120)
+                .map(|i| {
+                    let x = rng.random_range(0.0..100.0f32);
+                    let y = rng.random_range(0.0..100.0f32);
+                    let w = rng.random_range(2.0..30.0f32);
+                    let h = rng.random_range(2.0..30.0f32);
+                    (i, BBox::new(x, y, x + w, y + h))
+                })
+                .collect();
+            let fast = box_neighbors(&boxes, 0.6);
+            for a in 0..boxes.len() {
+                let mut row = fast.of(a).to_vec();
+                row.sort_unstable();
+                let brute: Vec<u32> = (0..boxes.len())
+                    .filter(|&b| a == b || boxes[a].1.iou(&boxes[b].1) as f64 >= 0.6 - 1e-9)
+                    .map(|b| b as u32)
+                    .collect();
+                assert_eq!(row, brute);
+            }
+        }
+    }
+}

@@ -1,0 +1,8 @@
+//! Salient Objects Dataset Creation (SODC): from one demonstration video to a labelled dataset.
+//!
+//! seeds (step 1) → tracks (step 2) → [`cluster`] (step 3) → [`dataset`] (step 4).
+
+pub mod assemble;
+pub mod cluster;
+pub mod dbscan;
+pub mod track;

@@ -1,0 +1,263 @@
+//! SODC step 3 on hand-built track sets: the paper's Figure 3 and the min-samples readings.
+
+use showtell::primitives::BBox;
+use showtell::sodc::cluster::{ClusterParams, Discard, MinSamples, cluster};
+use showtell::sodc::track::{Direction, SeedRef, Track, TrackPoint, TrackSet, VideoRef};
+
+const T: u32 = 60;
+
+fn track(id: u32, seed_frame: u32, frames: std::ops::Range<u32>, f: impl Fn(u32) -> BBox) -> Track {
+    Track {
+        id,
+        seed: SeedRef {
+            frame: seed_frame,
+            index: id,
+            hand: None,
+            score: 1.0,
+        },
+        direction: Direction::Forward,
+        points: frames
+            .map(|t| TrackPoint {
+                frame: t,
+                bbox: f(t),
+                mask: None,
+                confidence: 1.0,
+            })
+            .collect(),
+    }
+}
+
+fn video() -> VideoRef {
+    VideoRef {
+        num_frames: T,
+        width: 640,
+        height: 480,
+        fps: 10.0,
+        sha256: None,
+        path: None,
+    }
+}
+
+/// Figure 3: red/yellow/blue travel together along one path, green/purple along another, all
+/// five overlap at t = 30, and a short magenta track is noise.
+fn figure3() -> TrackSet {
+    let path_a = |t: u32, j: f32| {
+        if t == 30 {
+            BBox::new(300.0 + j, 200.0, 360.0 + j, 260.0)
+        } else {
+            let x = 50.0 + 3.0 * t as f32;
+            BBox::new(x + j, 100.0, x + 60.0 + j, 160.0)
+        }
+    };
+    let path_b = |t: u32, j: f32| {
+        if t == 30 {
+            BBox::new(301.0 + j, 201.0, 361.0 + j, 261.0)
+        } else {
+            let x = 500.0 - 3.0 * t as f32;
+            BBox::new(x + j, 350.0, x + 60.0 + j, 410.0)
+        }
+    };
+    let tracks = vec![
+        track(0, 5, 0..T, move |t| path_a(t, 0.0)),   // red
+        track(1, 12, 0..T, move |t| path_a(t, 2.0)),  // yellow
+        track(2, 20, 0..T, move |t| path_a(t, -2.0)), // blue
+        track(3, 8, 0..T, move |t| path_b(t, 0.0)),   // green
+        track(4, 25, 0..T, move |t| path_b(t, 3.0)),  // purple
+        track(5, 42, 40..47, |t| {
+            // magenta: a short track on its own
+            let y = 20.0 + t as f32;
+            BBox::new(560.0, y, 600.0, y + 30.0)
+        }),
+    ];
+    TrackSet::new(video(), "figure3", tracks)
+}
+
+#[test]
+fn figure3_yields_two_objects_and_drops_magenta() {
+    let set = figure3();
+    let c = cluster(&set, &ClusterParams::default()).unwrap();
+    assert_eq!(c.objects.len(), 2, "objects: {:?}", c.objects);
+    // All five overlap at t=30: step 3a puts them in one cluster there.
+    let l30: Vec<i32> = (0..5).map(|t| c.label_of(30, t).unwrap()).collect();
+    assert!(l30.iter().all(|l| *l == l30[0]), "t=30 labels {l30:?}");
+    // Objects in first-grasp order: red (seed 5) group first, then green (seed 8).
+    let members = |o: usize| -> Vec<u32> {
+        let mut m: Vec<u32> = c.objects[o]
+            .units
+            .iter()
+            .flat_map(|&u| c.units[u as usize].tracks.clone())
+            .collect();
+        m.sort_unstable();
+        m
+    };
+    assert_eq!(members(0), vec![0, 1, 2]);
+    assert_eq!(members(1), vec![3, 4]);
+    assert_eq!(c.objects[0].first_seed_frame, 5);
+    assert_eq!(c.objects[1].first_seed_frame, 8);
+    let magenta = c.units.iter().find(|u| u.tracks == vec![5]).unwrap();
+    assert!(
+        matches!(magenta.discard, Some(Discard::Noise { .. })),
+        "{:?}",
+        magenta.discard
+    );
+}
+
+#[test]
+fn only_the_per_frame_reading_of_min_samples_reproduces_figure3() {
+    let set = figure3();
+    let per_frame = cluster(&set, &ClusterParams::default()).unwrap();
+    assert_eq!(per_frame.objects.len(), 2);
+    assert_eq!(per_frame.frame_min_samples[30], 1);
+
+    let params = ClusterParams {
+        min_samples: MinSamples::PaperPerVideo,
+        ..Default::default()
+    };
+    let per_video = cluster(&set, &params).unwrap();
+    // 5 × 60 + 7 boxes over 2 × 6 seed frames: min_samples 25 > 6 boxes in any frame.
+    assert_eq!(per_video.frame_min_samples[0], (5 * 60 + 7) / 12);
+    assert!(
+        per_video
+            .frame_labels
+            .iter()
+            .flatten()
+            .all(|(_, l)| *l == -1)
+    );
+    assert_eq!(per_video.objects.len(), 0);
+}
+
+#[test]
+fn noise_boxes_do_not_make_unrelated_tracks_alike() {
+    // Two unrelated tracks whose boxes are step-3a noise in every frame (min_samples 3, one box
+    // each): as distinct elements they share nothing, so no object forms.
+    let set = TrackSet::new(
+        video(),
+        "noise",
+        vec![
+            track(0, 1, 0..T, |t| {
+                BBox::new(t as f32, 0.0, t as f32 + 20.0, 20.0)
+            }),
+            track(1, 2, 0..T, |t| {
+                BBox::new(300.0, t as f32, 320.0, t as f32 + 20.0)
+            }),
+        ],
+    );
+    let params = ClusterParams {
+        min_samples: MinSamples::Fixed(3),
+        ..Default::default()
+    };
+    let c = cluster(&set, &params).unwrap();
+    assert!(c.objects.is_empty());
+    // If noise were one shared label per frame, the two would look identical (Jaccard 1).
+    assert!(c.units.iter().all(|u| u.size == T as usize));
+}
+
+#[test]
+fn forward_and_backward_halves_join_into_one_object() {
+    // One object grasped over frames 20..26; each seed has a backward track to 0 and a forward
+    // track to the end. Joined (default) → one object; unjoined → the halves split apart.
+    let obj = |t: u32| BBox::new(100.0 + t as f32, 100.0, 160.0 + t as f32, 160.0);
+    let mut tracks = Vec::new();
+    for (k, s) in (20..26).enumerate() {
+        let mut fwd = track(2 * k as u32, s, s..T, obj);
+        fwd.seed.index = k as u32;
+        let mut bwd = track(2 * k as u32 + 1, s, 0..s + 1, obj);
+        bwd.seed.index = k as u32;
+        bwd.direction = Direction::Backward;
+        tracks.push(fwd);
+        tracks.push(bwd);
+    }
+    let set = TrackSet::new(video(), "halves", tracks);
+    let joined = cluster(&set, &ClusterParams::default()).unwrap();
+    assert_eq!(joined.objects.len(), 1);
+    assert_eq!(joined.objects[0].units.len(), 6);
+    let split = cluster(
+        &set,
+        &ClusterParams {
+            join_directions: false,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(split.objects.len(), 2, "forward and backward halves apart");
+}
+
+#[test]
+fn bad_parameters_and_sets_are_errors() {
+    let set = figure3();
+    let e = cluster(
+        &set,
+        &ClusterParams {
+            frame_eps: 1.5,
+            ..Default::default()
+        },
+    )
+    .unwrap_err();
+    assert!(format!("{e}").contains("eps"));
+    let mut empty = figure3();
+    empty.tracks.clear();
+    let e = cluster(&empty, &ClusterParams::default()).unwrap_err();
+    assert!(format!("{e:#}").contains("no tracks"));
+}
+
+#[test]
+fn assembly_votes_masks_and_ignores_a_track_that_jumped() {
+    use showtell::primitives::Mask;
+    use showtell::sodc::assemble::{AssembleParams, assemble};
+    let (w, h) = (320u32, 240u32);
+    let a = |dx: f32| BBox::new(40.0 + dx, 40.0, 100.0 + dx, 100.0);
+    let b = BBox::new(200.0, 120.0, 260.0, 200.0);
+    let with_mask = |id: u32, seed: u32, f: &dyn Fn(u32) -> BBox| {
+        let mut t = track(id, seed, 0..30, |_| BBox::default());
+        for p in &mut t.points {
+            let bb = f(p.frame);
+            let m = Mask::from_box(w, h, &bb);
+            p.bbox = m.bbox().unwrap();
+            p.mask = Some(m.to_coco());
+        }
+        t
+    };
+    let tracks = vec![
+        with_mask(0, 2, &|_| a(0.0)),
+        with_mask(1, 3, &|_| a(2.0)),
+        with_mask(2, 4, &|_| a(-2.0)),
+        // Follows A except frames 10..15, where it jumped to B.
+        with_mask(3, 5, &|f| if (10..15).contains(&f) { b } else { a(4.0) }),
+        with_mask(4, 9, &|_| b),
+        with_mask(5, 11, &|_| b),
+        with_mask(6, 12, &|_| b),
+    ];
+    let mut set = TrackSet::new(
+        VideoRef {
+            num_frames: 30,
+            width: w,
+            height: h,
+            fps: 10.0,
+            sha256: None,
+            path: None,
+        },
+        "vote",
+        tracks,
+    );
+    set.validate().unwrap();
+    let c = cluster(&set, &ClusterParams::default()).unwrap();
+    assert_eq!(c.objects.len(), 2);
+    let asm = assemble(&set, &c, &AssembleParams::default()).unwrap();
+    assert_eq!(asm.items.len(), 60, "both objects in every frame");
+    for it in &asm.items {
+        let expect = if it.label == 0 {
+            // Vote over 4 (or 3 while track 3 is on B) masks shifted by 0, 2, -2, 4 px.
+            if (10..15).contains(&it.frame) {
+                BBox::new(40.0, 40.0, 100.0, 100.0)
+            } else {
+                BBox::new(40.0, 40.0, 102.0, 100.0)
+            }
+        } else {
+            b
+        };
+        assert_eq!(it.bbox, expect, "frame {} label {}", it.frame, it.label);
+    }
+    // A track set whose mask size disagrees with the video is refused before clustering.
+    set.tracks[0].points[0].mask = Some(Mask::new(10, 10).to_coco());
+    assert!(cluster(&set, &ClusterParams::default()).is_err());
+}
