@@ -5,4 +5,5 @@
 pub mod assemble;
 pub mod cluster;
 pub mod dbscan;
+pub mod metrics;
 pub mod track;
