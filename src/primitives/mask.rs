@@ -125,6 +125,33 @@ impl Mask {
         }
     }
 
+    /// The packed bits: pixel `i = y * width + x` is bit `i % 64` of word `i / 64`, and bits
+    /// past `width * height` are zero. For word-parallel measures outside this module (DAVIS F).
+    pub fn words(&self) -> &[u64] {
+        &self.words
+    }
+
+    /// From packed bits in the layout of [`Mask::words`]; bits past `width * height` are cleared.
+    pub fn from_words(width: u32, height: u32, mut words: Vec<u64>) -> Result<Mask> {
+        let len = width as usize * height as usize;
+        ensure!(
+            words.len() == len.div_ceil(64),
+            "{} words for a {width}x{height} mask, expected {}",
+            words.len(),
+            len.div_ceil(64)
+        );
+        if len % 64 != 0
+            && let Some(last) = words.last_mut()
+        {
+            *last &= (1u64 << (len % 64)) - 1;
+        }
+        Ok(Mask {
+            width,
+            height,
+            words,
+        })
+    }
+
     pub fn area(&self) -> u64 {
         self.words.iter().map(|w| w.count_ones() as u64).sum()
     }
