@@ -1,6 +1,95 @@
-use anyhow::{Result, bail};
-#[derive(clap::Args)]
-pub struct SynthArgs {}
-pub fn run(_a: SynthArgs) -> Result<()> {
-    bail!("not yet implemented")
+//! `showtell synth`.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+
+use super::{DemoConfig, FrameFormat, Preset, TestConfig};
+
+/// Generate a synthetic demonstration video with exact ground truth, or (`--test-of`) hand-free
+/// test scenes of a demonstration's objects.
+#[derive(clap::Args, Debug)]
+pub struct SynthArgs {
+    /// Output directory (replaced atomically).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Seed of every random choice; the same seed gives byte-identical output.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value_t = Preset::Sort)]
+    pub preset: Preset,
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    #[arg(long, default_value_t = 10.0)]
+    pub fps: f64,
+    #[arg(long, default_value_t = 15.0)]
+    pub seconds: f64,
+    /// Novel objects (manipulated and untouched), 1..=8; default per preset.
+    #[arg(long)]
+    pub objects: Option<usize>,
+    #[arg(long, value_enum, default_value_t = FrameFormat::Mp4)]
+    pub format: FrameFormat,
+    /// Make test scenes for the demonstration in this directory instead.
+    #[arg(long)]
+    pub test_of: Option<PathBuf>,
+    /// Number of test scenes.
+    #[arg(long, default_value_t = 5)]
+    pub count: usize,
+    /// Frames per test scene.
+    #[arg(long, default_value_t = 24)]
+    pub frames: usize,
+    /// Also write a contact sheet PNG (12 frames with ground-truth overlays); with --test-of,
+    /// a directory that gets one sheet per scene.
+    #[arg(long)]
+    pub sheet: Option<PathBuf>,
+}
+
+pub fn run(a: SynthArgs) -> Result<()> {
+    if let Some(demo) = a.test_of {
+        let cfg = TestConfig {
+            demo,
+            count: a.count,
+            seed: (a.seed != 0).then_some(a.seed),
+            frames: a.frames,
+            format: a.format,
+            width: None,
+            height: None,
+            fps: None,
+            sheets: a.sheet.clone(),
+        };
+        let set = super::write_test_set(&cfg, &a.out)?;
+        println!(
+            "wrote {} test scenes of {} frames to {}",
+            set.scenes.len(),
+            cfg.frames,
+            a.out.display()
+        );
+        return Ok(());
+    }
+    let cfg = DemoConfig {
+        seed: a.seed,
+        preset: a.preset,
+        width: a.width,
+        height: a.height,
+        fps: a.fps,
+        seconds: a.seconds,
+        objects: a.objects,
+        format: a.format,
+        effects: true,
+    };
+    let gt = super::write_demo(&cfg, &a.out, a.sheet.as_deref())?;
+    println!(
+        "wrote {} frames ({}x{}, {} fps, preset {}) with {} objects and {} grasps to {}",
+        gt.frame_count,
+        gt.width,
+        gt.height,
+        gt.fps,
+        gt.preset,
+        gt.objects.len(),
+        gt.grasps.len(),
+        a.out.display()
+    );
+    Ok(())
 }
