@@ -13,21 +13,26 @@ pub struct SynthArgs {
     /// Output directory (replaced atomically).
     #[arg(long)]
     pub out: PathBuf,
-    /// Seed of every random choice; the same seed gives byte-identical output.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    #[arg(long, value_enum, default_value_t = Preset::Sort)]
-    pub preset: Preset,
-    #[arg(long, default_value_t = 640)]
-    pub width: u32,
-    #[arg(long, default_value_t = 480)]
-    pub height: u32,
-    #[arg(long, default_value_t = 10.0)]
-    pub fps: f64,
-    #[arg(long, default_value_t = 15.0)]
-    pub seconds: f64,
-    /// Novel objects (manipulated and untouched), 1..=8; default per preset.
+    /// Seed of every random choice; the same seed gives byte-identical output. Default 0; with
+    /// --test-of, derived from the demonstration's seed.
     #[arg(long)]
+    pub seed: Option<u64>,
+    #[arg(long, value_enum, default_value_t = Preset::Sort, conflicts_with = "test_of")]
+    pub preset: Preset,
+    /// Frame width [default: 640, or the demonstration's with --test-of].
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Frame height [default: 480, or the demonstration's with --test-of].
+    #[arg(long)]
+    pub height: Option<u32>,
+    /// Frames per second [default: 10, or the demonstration's with --test-of].
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// Length of the demonstration.
+    #[arg(long, default_value_t = 15.0, conflicts_with = "test_of")]
+    pub seconds: f64,
+    /// Novel objects (manipulated and untouched), 1..=8 [default: per preset].
+    #[arg(long, conflicts_with = "test_of")]
     pub objects: Option<usize>,
     #[arg(long, value_enum, default_value_t = FrameFormat::Mp4)]
     pub format: FrameFormat,
@@ -51,12 +56,12 @@ pub fn run(a: SynthArgs) -> Result<()> {
         let cfg = TestConfig {
             demo,
             count: a.count,
-            seed: (a.seed != 0).then_some(a.seed),
+            seed: a.seed,
             frames: a.frames,
             format: a.format,
-            width: None,
-            height: None,
-            fps: None,
+            width: a.width,
+            height: a.height,
+            fps: a.fps,
             sheets: a.sheet.clone(),
         };
         let set = super::write_test_set(&cfg, &a.out)?;
@@ -69,11 +74,11 @@ pub fn run(a: SynthArgs) -> Result<()> {
         return Ok(());
     }
     let cfg = DemoConfig {
-        seed: a.seed,
+        seed: a.seed.unwrap_or(0),
         preset: a.preset,
-        width: a.width,
-        height: a.height,
-        fps: a.fps,
+        width: a.width.unwrap_or(640),
+        height: a.height.unwrap_or(480),
+        fps: a.fps.unwrap_or(10.0),
         seconds: a.seconds,
         objects: a.objects,
         format: a.format,

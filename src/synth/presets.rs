@@ -177,6 +177,11 @@ pub fn plan(cfg: &DemoConfig) -> Result<Clip> {
     };
     let n_trays = cfg.preset.trays();
     let n_distract = cfg.preset.distractors();
+    // Crowded tables get smaller objects (and hands), so that up to 8 fit at 640×480.
+    let crowd = n_novel + n_distract / 2;
+    if crowd > 5 {
+        scene.unit *= (5.0 / crowd as f32).powf(0.4);
+    }
     ensure!(
         n_novel + n_distract + n_trays <= MAX_OBJECTS,
         "too many objects for one scene"
@@ -257,11 +262,14 @@ pub fn plan(cfg: &DemoConfig) -> Result<Clip> {
     let unit = scene.unit;
     let ds = scene.depth_fn();
     let mut novel_pos = Vec::new();
+    // Novel objects in the near half (more of the table when there are many), fully in view
+    // and clear of the arms' entry.
+    let near_top = if n_novel > 4 { 0.3 } else { 0.5 };
     let near = [
         m + 0.1 * wf,
-        top + (bottom - top) * 0.5,
+        top + (bottom - top) * near_top,
         m + 0.9 * wf,
-        bottom,
+        m + 0.85 * hf,
     ];
     for _ in 0..n_novel {
         let p = layout
@@ -345,7 +353,8 @@ pub fn plan(cfg: &DemoConfig) -> Result<Clip> {
     }
 
     // Hands.
-    let l0 = 0.24 * hf;
+    // Hand length (wrist to middle fingertip) about 2.1 object radii.
+    let l0 = scene.unit * 2.1;
     let center = [m + 0.5 * wf, m + 0.5 * hf];
     let mut rh = rng::rng(cfg.seed, "hands", 0);
     let rig = |side: Side, rh: &mut ChaCha8Rng| -> Rig {
@@ -462,11 +471,14 @@ pub fn plan(cfg: &DemoConfig) -> Result<Clip> {
                 m + 0.1 * wf,
                 top + (bottom - top) * 0.3,
                 m + 0.9 * wf,
-                bottom,
+                m + 0.85 * hf,
             ];
-            layout
+            let d = layout
                 .place(&mut rl, region, |y| unit * 1.05 * ds(y), 4.0)
-                .ok_or_else(|| too_crowded(cfg, n_novel, n_distract))?
+                .ok_or_else(|| too_crowded(cfg, n_novel, n_distract))?;
+            // The spot this object leaves is free for the ones moved after it.
+            layout.release(novel_pos[order[k]]);
+            d
         } else {
             let tp = scene.objects[tray_idx[t]].rest;
             let n_in = per_tray[t].max(1);

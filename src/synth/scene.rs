@@ -339,6 +339,11 @@ impl Layout {
     pub fn reserve(&mut self, p: [f32; 2], rad: f32) {
         self.taken.push((p, rad));
     }
+
+    /// Free the spot reserved at `p`.
+    pub fn release(&mut self, p: [f32; 2]) {
+        self.taken.retain(|(q, _)| *q != p);
+    }
 }
 
 impl Default for Layout {
