@@ -137,3 +137,11 @@ fn test_of_needs_a_demonstration() {
     let e = write_test_set(&tc, &dir.path().join("out")).err().unwrap();
     assert!(format!("{e:#}").contains("gt.json"), "{e:#}");
 }
+
+#[test]
+fn renderer_versions_are_read_from_the_generator_string() {
+    use showtell::synth::clip::{RENDERER_VERSION, generator, renderer_version};
+    assert_eq!(renderer_version(&generator()), Some(RENDERER_VERSION));
+    assert_eq!(renderer_version("showtell 9.9.9 synth/7"), Some(7));
+    assert_eq!(renderer_version("something else"), None);
+}

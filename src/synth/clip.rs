@@ -49,6 +49,13 @@ pub fn generator() -> String {
     )
 }
 
+/// The renderer version in a `generator` string (`… synth/N`).
+pub fn renderer_version(generator: &str) -> Option<u32> {
+    generator
+        .rsplit_once("synth/")
+        .and_then(|(_, v)| v.trim().parse().ok())
+}
+
 pub struct Clip {
     pub scene: Scene,
     pub timeline: Timeline,

@@ -12,7 +12,7 @@ use rand::Rng;
 
 use crate::util::{self, StagedDir};
 
-use super::clip::{Clip, FrameFormat, generator};
+use super::clip::{Clip, FrameFormat, RENDERER_VERSION, generator, renderer_version};
 use super::design::DesignKind;
 use super::gt::{
     CocoGt, GT_FORMAT, GroundTruth, Role, SceneKind, SourceDemo, TEST_IMAGE_ID_STRIDE, TestSet,
@@ -233,12 +233,22 @@ pub fn write_test_set(cfg: &TestConfig, out: &Path) -> Result<TestSet> {
     let demo = GroundTruth::load(&gt_path)
         .with_context(|| format!("reading the demonstration {}", cfg.demo.display()))?;
     ensure!(
-        demo.generator == generator(),
-        "{} was made by {:?}; this is {:?}, whose object designs may differ: regenerate the demonstration",
+        renderer_version(&demo.generator) == Some(RENDERER_VERSION),
+        "{}: field `generator` is {:?}, but this is {:?}; designs are rebuilt only by the same \
+         renderer version (synth/{RENDERER_VERSION}): regenerate the demonstration",
         gt_path.display(),
         demo.generator,
         generator()
     );
+    for (k, o) in demo.manipulated().enumerate() {
+        ensure!(
+            o.id as usize == k,
+            "{}: manipulated objects must have ids 0..{} in order of first grasp, found id {} at position {k}",
+            gt_path.display(),
+            demo.manipulated().count(),
+            o.id
+        );
+    }
     ensure!(
         demo.kind == SceneKind::Demonstration,
         "{} is not a demonstration (kind {:?})",
