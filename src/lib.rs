@@ -5,6 +5,7 @@
 //! `synth` makes demonstrations with exact ground truth, `eval` measures every stage, and
 //! `primitives` holds the small typed values they exchange.
 
+pub mod coco;
 pub mod demo;
 pub mod eval;
 pub mod primitives;

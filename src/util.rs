@@ -19,6 +19,7 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
         .with_context(|| format!("creating a temporary file in {}", dir.display()))?;
     tmp.write_all(bytes)
         .with_context(|| format!("writing {}", path.display()))?;
+    make_shareable(tmp.path(), 0o644);
     tmp.as_file().sync_all().ok();
     tmp.persist(path)
         .with_context(|| format!("renaming into {}", path.display()))?;
@@ -62,6 +63,18 @@ fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// `tempfile` creates owner-only (0600/0700) entries; outputs are meant to be read like any other
+/// written file, so give them ordinary permissions before they become visible.
+pub fn make_shareable(path: &Path, mode: u32) {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).ok();
+    }
+    #[cfg(not(unix))]
+    let _ = (path, mode);
+}
+
 fn parent_dir(path: &Path) -> PathBuf {
     match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
@@ -94,6 +107,7 @@ impl StagedDir {
             .tempdir_in(&parent)
             .with_context(|| format!("creating a staging directory in {}", parent.display()))?
             .keep();
+        make_shareable(&staging, 0o755);
         Ok(Self {
             staging,
             target: target.to_path_buf(),

@@ -2,7 +2,7 @@
 //! painted pixels, occlusion by fingers, holding intervals that explain all motion, first-grasp
 //! numbering, a valid COCO file, and what each preset promises.
 
-use showtell::primitives::{BBox, Mask};
+use showtell::primitives::Mask;
 use showtell::synth::gt::{CocoGt, GroundTruth, HeldBy, Role, Side};
 use showtell::synth::presets::plan;
 use showtell::synth::{Clip, DemoConfig, FrameFormat, Preset, write_demo};
@@ -244,28 +244,26 @@ fn coco_ground_truth_is_consistent() {
     let manip: Vec<u32> = gt.manipulated().map(|o| o.id).collect();
     assert_eq!(coco.categories.len(), manip.len());
     for (k, c) in coco.categories.iter().enumerate() {
-        assert_eq!(c.id, k as u64 + 1);
+        assert_eq!(c.id, k as i64 + 1);
         assert_eq!(c.name, format!("object_{k}"));
     }
     assert!(!coco.annotations.is_empty());
     for (k, a) in coco.annotations.iter().enumerate() {
-        assert_eq!(a.id, k as u64 + 1);
+        assert_eq!(a.id, k as i64 + 1);
         assert_eq!(a.iscrowd, 0);
         assert!(
             manip.contains(&(a.category_id as u32 - 1)),
             "annotation of a non-manipulated object"
         );
-        let m = Mask::from_coco(&a.segmentation).unwrap();
+        let m = Mask::from_coco(&a.rle().unwrap()).unwrap();
         assert_eq!(m.area() as f64, a.area);
         assert!(a.area >= showtell::synth::gt::COCO_MIN_VISIBLE_PIXELS as f64);
         let b = m.bbox().unwrap();
-        assert_eq!(
-            BBox::from_xywh(a.bbox[0], a.bbox[1], a.bbox[2], a.bbox[3]),
-            b
-        );
+        assert_eq!(a.bbox(), b);
         let img = &coco.images[a.image_id as usize];
-        assert_eq!((img.width, img.height), (gt.width, gt.height));
-        assert_eq!(img.file_name, format!("video.mp4#{:05}", img.frame_index));
+        assert_eq!((img.width, img.height), (Some(gt.width), Some(gt.height)));
+        let frame = img.frame_index.unwrap();
+        assert_eq!(img.file_name, Some(format!("video.mp4#{frame:05}")));
     }
     // Every visible-enough manipulated object of every frame is annotated.
     let expected: usize = gt

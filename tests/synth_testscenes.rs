@@ -94,13 +94,13 @@ fn test_scenes_reuse_designs_and_ids() {
     assert!(
         coco.images
             .iter()
-            .any(|im| im.id == 3 * set.image_id_stride + 11)
+            .any(|im| im.id == (3 * set.image_id_stride + 11) as i64)
     );
-    assert!(
-        coco.images
-            .iter()
-            .all(|im| im.file_name.starts_with("scene_0"))
-    );
+    assert!(coco.images.iter().all(|im| {
+        im.file_name
+            .as_deref()
+            .is_some_and(|f| f.starts_with("scene_0"))
+    }));
 
     // Same inputs, same test set.
     let again = dir.path().join("again");

@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use super::coco::{CocoGt, load_results};
 use super::cocoeval::{CocoEvalResult, Params, evaluate, format_table};
 use super::vos;
+use crate::coco::{CocoGt, load_results};
 use crate::util;
 
 /// COCO bbox metrics identical to pycocotools, plus P/R/F1 averaged over IoU .5:.95.

@@ -16,8 +16,8 @@
 use anyhow::{Result, ensure};
 use serde::Serialize;
 
-use super::coco::{CocoDetection, CocoGt, GtIndex, validate_results};
 use super::prf::{Prf, PrfCounts, prf_from_counts};
+use crate::coco::{CocoDetection, CocoGt, GtIndex, validate_results};
 
 /// `np.linspace(start, stop, num)` bit for bit: `i * ((stop - start) / (num - 1)) + start`,
 /// with the last element set to `stop`.
@@ -389,7 +389,7 @@ fn evaluate_cell(
     s: &mut Scratch,
     prf: &mut PrfCounts,
 ) -> CellEval {
-    let gts: Vec<&super::coco::CocoAnnotation> =
+    let gts: Vec<&crate::coco::CocoAnnotation> =
         g_idx.iter().map(|&j| &gt.annotations[j as usize]).collect();
     s.order.clear();
     s.order.extend(d_idx.iter().map(|&j| j as usize));
@@ -725,7 +725,7 @@ pub fn format_table(r: &CocoEvalResult) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::coco::{CocoAnnotation, CocoCategory, CocoImage};
+    use crate::coco::{CocoAnnotation, CocoCategory, CocoImage};
 
     #[test]
     fn linspace_matches_numpy_rounding() {
@@ -761,12 +761,14 @@ mod tests {
             segmentation: None,
         };
         CocoGt {
+            info: None,
             images: (1..=2)
                 .map(|id| CocoImage {
                     id,
                     file_name: None,
                     width: None,
                     height: None,
+                    frame_index: None,
                 })
                 .collect(),
             annotations: vec![

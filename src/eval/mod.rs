@@ -6,11 +6,12 @@
 //! [`vos::evaluate_sequence`] for masks.
 
 pub mod cli;
-pub mod coco;
 pub mod cocoeval;
 pub mod prf;
 pub mod vos;
 
-pub use coco::{CocoAnnotation, CocoCategory, CocoDetection, CocoGt, CocoImage, load_results};
+pub use crate::coco::{
+    CocoAnnotation, CocoCategory, CocoDetection, CocoGt, CocoImage, load_results,
+};
 pub use cocoeval::{ClassMetrics, CocoEvalResult, Params, Summary, evaluate, format_table};
 pub use prf::{Prf, PrfAtIou};

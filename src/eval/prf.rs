@@ -18,8 +18,8 @@
 
 use serde::Serialize;
 
-use super::coco::CocoAnnotation;
 use super::cocoeval::Params;
+use crate::coco::CocoAnnotation;
 
 /// TP/FP/FN per IoU threshold.
 #[derive(Clone, Debug, Default, PartialEq)]

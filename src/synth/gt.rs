@@ -14,6 +14,7 @@ use std::path::Path;
 use anyhow::{Context, Result, ensure};
 use serde::{Deserialize, Serialize};
 
+pub use crate::coco::{CocoAnnotation, CocoCategory, CocoGt, CocoImage};
 use crate::primitives::{BBox, CocoRle};
 
 use super::design::DesignSpec;
@@ -242,7 +243,7 @@ impl GroundTruth {
     /// COCO detection ground truth for the manipulated objects; image id = `image_id_base +
     /// frame index`, category id = object id + 1, name `object_<id>`.
     pub fn to_coco(&self, image_id_base: u64, file_prefix: &str) -> CocoGt {
-        let mut coco = CocoGt::empty(self.coco_categories());
+        let mut coco = empty_coco(self.coco_categories());
         self.append_coco(&mut coco, image_id_base, file_prefix);
         coco
     }
@@ -250,9 +251,9 @@ impl GroundTruth {
     pub fn coco_categories(&self) -> Vec<CocoCategory> {
         self.manipulated()
             .map(|o| CocoCategory {
-                id: o.id as u64 + 1,
+                id: o.id as i64 + 1,
                 name: format!("object_{}", o.id),
-                supercategory: "manipulated".into(),
+                supercategory: Some("manipulated".into()),
             })
             .collect()
     }
@@ -267,87 +268,44 @@ impl GroundTruth {
         for f in &self.frames {
             let image_id = image_id_base + f.index as u64;
             coco.images.push(CocoImage {
-                id: image_id,
-                file_name: format!("{file_prefix}{}", self.frame_name(f.index)),
-                width: self.width,
-                height: self.height,
-                frame_index: f.index,
+                id: image_id as i64,
+                file_name: Some(format!("{file_prefix}{}", self.frame_name(f.index))),
+                width: Some(self.width),
+                height: Some(self.height),
+                frame_index: Some(f.index),
             });
             for o in &f.objects {
                 let Some(b) = o.bbox else { continue };
                 if !manipulated[o.id as usize] || o.area < COCO_MIN_VISIBLE_PIXELS {
                     continue;
                 }
-                let id = coco.annotations.len() as u64 + 1;
+                let id = coco.annotations.len() as i64 + 1;
+                let [x, y, w, h] = b.to_xywh();
                 coco.annotations.push(CocoAnnotation {
                     id,
-                    image_id,
-                    category_id: o.id as u64 + 1,
-                    bbox: b.to_xywh(),
+                    image_id: image_id as i64,
+                    category_id: o.id as i64 + 1,
+                    bbox: [x as f64, y as f64, w as f64, h as f64],
                     area: o.area as f64,
                     iscrowd: 0,
-                    segmentation: o.mask.clone(),
+                    segmentation: serde_json::to_value(&o.mask).ok(),
                 });
             }
         }
     }
 }
 
-/// A COCO detection dataset (the subset of fields pycocotools reads, plus `frame_index`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CocoGt {
-    pub info: CocoInfo,
-    pub images: Vec<CocoImage>,
-    pub annotations: Vec<CocoAnnotation>,
-    pub categories: Vec<CocoCategory>,
-}
-
-impl CocoGt {
-    pub fn empty(categories: Vec<CocoCategory>) -> Self {
-        Self {
-            info: CocoInfo {
-                description: "showtell synthetic ground truth (manipulated objects only)".into(),
-                version: GT_FORMAT.into(),
-            },
-            images: Vec::new(),
-            annotations: Vec::new(),
-            categories,
-        }
+/// An empty COCO dataset saying what it is, for [`GroundTruth::append_coco`] to fill.
+pub fn empty_coco(categories: Vec<CocoCategory>) -> CocoGt {
+    CocoGt {
+        info: Some(serde_json::json!({
+            "description": "showtell synthetic ground truth (manipulated objects only)",
+            "version": GT_FORMAT,
+        })),
+        images: Vec::new(),
+        annotations: Vec::new(),
+        categories,
     }
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CocoInfo {
-    pub description: String,
-    pub version: String,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CocoImage {
-    pub id: u64,
-    pub file_name: String,
-    pub width: u32,
-    pub height: u32,
-    pub frame_index: usize,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CocoAnnotation {
-    pub id: u64,
-    pub image_id: u64,
-    pub category_id: u64,
-    /// `[x, y, w, h]`
-    pub bbox: [f32; 4],
-    pub area: f64,
-    pub iscrowd: u8,
-    pub segmentation: CocoRle,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CocoCategory {
-    pub id: u64,
-    pub name: String,
-    pub supercategory: String,
 }
 
 /// Index of a set of test scenes written by `showtell synth --test-of`.

@@ -15,7 +15,7 @@ use crate::util::{self, StagedDir};
 use super::clip::{Clip, FrameFormat, RENDERER_VERSION, generator, renderer_version};
 use super::design::DesignKind;
 use super::gt::{
-    CocoGt, GT_FORMAT, GroundTruth, Role, SceneKind, SourceDemo, TEST_IMAGE_ID_STRIDE, TestSet,
+    GT_FORMAT, GroundTruth, Role, SceneKind, SourceDemo, TEST_IMAGE_ID_STRIDE, TestSet,
 };
 use super::render::Effects;
 use super::rng;
@@ -295,7 +295,7 @@ pub fn write_test_set(cfg: &TestConfig, out: &Path) -> Result<TestSet> {
     };
 
     let staged = StagedDir::new(out)?;
-    let mut coco = CocoGt::empty(demo.coco_categories());
+    let mut coco = super::gt::empty_coco(demo.coco_categories());
     let mut scenes = Vec::new();
     for i in 0..cfg.count {
         let name = format!("scene_{i:03}");

@@ -125,6 +125,7 @@ impl Mp4Writer {
             .prefix(".mp4-")
             .tempfile_in(&dir)
             .with_context(|| format!("creating a temporary file in {}", dir.display()))?;
+        crate::util::make_shareable(tmp.path(), 0o644);
         let file = tmp
             .reopen()
             .with_context(|| format!("opening the temporary file for {}", path.display()))?;

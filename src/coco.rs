@@ -1,4 +1,5 @@
-//! COCO ground-truth and result files: serde types, loading and validation.
+//! The COCO detection format: ground-truth datasets (written by `synth` and `sodc`, read by the
+//! detector and `eval`) and result files; serde types, loading and validation.
 //!
 //! Field semantics follow pycocotools, because parity with it is the point: the GT `area` field
 //! (not `w*h`) decides the area range, `iscrowd` is the only source of the ignore flag, and a
@@ -14,12 +15,14 @@ use anyhow::{Context, Result, bail, ensure};
 use serde::de::{self, Deserializer, SeqAccess, Visitor};
 use serde::{Deserialize, Serialize};
 
-use crate::primitives::BBox;
+use crate::primitives::{BBox, CocoRle, Mask};
 
 /// A COCO ground-truth file (`instances_*.json` layout). Unknown top-level keys (`info`,
 /// `licenses`, ...) are ignored.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct CocoGt {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub info: Option<serde_json::Value>,
     #[serde(deserialize_with = "de_images")]
     pub images: Vec<CocoImage>,
     #[serde(deserialize_with = "de_annotations")]
@@ -37,6 +40,9 @@ pub struct CocoImage {
     pub width: Option<u32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub height: Option<u32>,
+    /// Frame of the source video (showtell extension; pycocotools ignores it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame_index: Option<usize>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -78,6 +84,28 @@ pub struct CocoDetection {
 impl CocoAnnotation {
     pub fn bbox(&self) -> BBox {
         xywh_to_bbox(&self.bbox)
+    }
+
+    /// The segmentation as an RLE, when it is one (polygons give `None`).
+    pub fn rle(&self) -> Option<CocoRle> {
+        self.segmentation
+            .as_ref()
+            .and_then(|v| serde_json::from_value(v.clone()).ok())
+    }
+
+    /// An annotation for an object mask: box, area and RLE all from the mask.
+    pub fn from_mask(id: i64, image_id: i64, category_id: i64, mask: &Mask) -> Option<Self> {
+        let b = mask.bbox()?;
+        let [x, y, w, h] = b.to_xywh();
+        Some(Self {
+            id,
+            image_id,
+            category_id,
+            bbox: [x as f64, y as f64, w as f64, h as f64],
+            area: mask.area() as f64,
+            iscrowd: 0,
+            segmentation: serde_json::to_value(mask.to_coco()).ok(),
+        })
     }
 }
 
