@@ -24,6 +24,11 @@ pub fn escape(s: &str) -> String {
     out
 }
 
+/// A table row from any displayable cells.
+pub fn row<T: ToString>(cells: impl IntoIterator<Item = T>) -> Vec<String> {
+    cells.into_iter().map(|c| c.to_string()).collect()
+}
+
 /// An HTML page under construction.
 pub struct Page {
     body: String,

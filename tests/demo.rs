@@ -1,0 +1,44 @@
+//! `showtell demo` as a user runs it: a real process, real files.
+
+use std::process::Command;
+
+#[test]
+fn demo_runs_end_to_end_and_the_oracle_is_perfect() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report");
+    let status = Command::new(env!("CARGO_BIN_EXE_showtell"))
+        .args(["demo", "--test-scenes", "2", "--out"])
+        .arg(&out)
+        .env("SHOWTELL_NO_PROGRESS", "1")
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["demo_frames"], 150);
+    assert_eq!(summary["manipulated_objects"], 4);
+    assert_eq!(summary["test_scenes"], 2);
+    assert_eq!(summary["oracle"]["map"], 1.0);
+    assert_eq!(summary["oracle"]["f1"], 1.0);
+    assert!(summary["test_annotations"].as_u64().unwrap() > 50);
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(html.contains("SYNTHETIC"));
+    // Every image the report shows exists and is a PNG.
+    for src in html.split("<img src=\"").skip(1) {
+        let name = &src[..src.find('"').unwrap()];
+        let bytes = std::fs::read(out.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(&bytes[1..4], b"PNG", "{name}");
+    }
+    assert!(html.matches("<img").count() >= 3);
+}
+
+#[test]
+fn demo_rejects_bad_arguments_clearly() {
+    let out = Command::new(env!("CARGO_BIN_EXE_showtell"))
+        .args(["demo", "--preset", "juggling"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("juggling") && err.contains("sort"), "{err}");
+}
