@@ -11,7 +11,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail, ensure};
 use serde::{Deserialize, Serialize};
 
-use crate::primitives::{BBox, CocoRle, Mask};
+use crate::primitives::{BBox, CocoRle, Mask, Side};
 
 pub const TRACKSET_FORMAT: &str = "showtell-tracks/1";
 
@@ -22,13 +22,6 @@ pub enum Direction {
     Backward,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum HandSide {
-    Left,
-    Right,
-}
-
 /// Where a track started: the grasp seed it was propagated from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SeedRef {
@@ -37,7 +30,7 @@ pub struct SeedRef {
     /// Index of the seed among all seeds of the video (forward and backward tracks share it).
     pub index: u32,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub hand: Option<HandSide>,
+    pub hand: Option<Side>,
     #[serde(default = "one")]
     pub score: f32,
 }
@@ -272,7 +265,7 @@ mod tests {
             seed: SeedRef {
                 frame: 1,
                 index: 0,
-                hand: Some(HandSide::Left),
+                hand: Some(Side::Left),
                 score: 0.9,
             },
             direction: Direction::Forward,

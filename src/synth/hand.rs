@@ -6,25 +6,12 @@
 //! joints are exported in MediaPipe's 21-landmark order so the hand-landmark stage can be scored.
 
 use rand::Rng;
-use serde::{Deserialize, Serialize};
 
 use super::raster::{Canvas, Shade, Shape, draw_shape, draw_shape_shadow};
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Side {
-    Left,
-    Right,
-}
+pub use crate::primitives::Side;
 
 impl Side {
-    pub fn index(self) -> usize {
-        match self {
-            Side::Left => 0,
-            Side::Right => 1,
-        }
-    }
-
     /// Id-buffer values of the hand (palm, fingers, thumb) and of the arm (incl. sleeve).
     pub fn ids(self) -> (u8, u8) {
         match self {
