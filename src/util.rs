@@ -38,6 +38,38 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     serde_json::from_slice(&bytes).with_context(|| format!("parsing JSON in {}", path.display()))
 }
 
+/// Read JSON, or gzip-compressed JSON (detected by its magic bytes, whatever the name).
+///
+/// Gzipped JSON is the compact form for big per-frame data (seeds, tracks): RLE mask strings
+/// compress ~4× and the file stays inspectable with `zcat | jq`.
+pub fn read_json_gz<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    use std::io::Read;
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let json = if bytes.starts_with(&[0x1f, 0x8b]) {
+        let mut out = Vec::new();
+        flate2::read::GzDecoder::new(&bytes[..])
+            .read_to_end(&mut out)
+            .with_context(|| format!("decompressing {}", path.display()))?;
+        out
+    } else {
+        bytes
+    };
+    serde_json::from_slice(&json).with_context(|| format!("parsing JSON in {}", path.display()))
+}
+
+/// Compact JSON, gzip-compressed when the name ends in `.gz`; written atomically.
+pub fn write_json_gz<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<()> {
+    let json = serde_json::to_vec(value).context("serialising JSON")?;
+    let bytes = if path.extension().is_some_and(|e| e == "gz") {
+        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        enc.write_all(&json)?;
+        enc.finish()?
+    } else {
+        json
+    };
+    atomic_write(path, &bytes)
+}
+
 /// Encode an image by the extension of `path` and write it atomically.
 pub fn save_image(path: &Path, img: &image::RgbImage) -> Result<()> {
     let format = image::ImageFormat::from_path(path)

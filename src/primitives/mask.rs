@@ -274,6 +274,25 @@ impl Mask {
             .then(|| BBox::new(x0 as f32, y0 as f32, (x1 + 1) as f32, (y1 + 1) as f32))
     }
 
+    /// Shift by whole pixels; what leaves the frame is lost.
+    pub fn translate(&self, dx: i32, dy: i32) -> Mask {
+        let (w, h) = (self.width as i64, self.height as i64);
+        let mut out = Mask::new(self.width, self.height);
+        for (wi, word) in self.words.iter().enumerate() {
+            let mut bits = *word;
+            while bits != 0 {
+                let i = (wi * 64 + bits.trailing_zeros() as usize) as i64;
+                bits &= bits - 1;
+                let (x, y) = (i % w + dx as i64, i / w + dy as i64);
+                if (0..w).contains(&x) && (0..h).contains(&y) {
+                    let j = (y * w + x) as usize;
+                    out.words[j / 64] |= 1 << (j % 64);
+                }
+            }
+        }
+        out
+    }
+
     /// Nearest-neighbour resize (pixel-centre sampling).
     pub fn resize(&self, width: u32, height: u32) -> Mask {
         let sx = self.width as f64 / width as f64;
@@ -292,27 +311,32 @@ impl Mask {
     }
 
     /// COCO run-length encoding (column-major, first run counts zeros).
+    ///
+    /// Only the bounding box is scanned: pixels outside it extend the surrounding zero runs, so
+    /// encoding costs O(box area), not O(frame).
     pub fn to_rle(&self) -> Rle {
         let (w, h) = (self.width as usize, self.height as usize);
-        let mut counts = Vec::new();
-        let mut cur = false;
-        let mut run = 0u32;
-        for x in 0..w {
-            for y in 0..h {
-                let v = self.get_index(y * w + x);
-                if v != cur {
-                    counts.push(run);
-                    run = 0;
-                    cur = v;
+        let mut runs = RunBuilder::default();
+        match self.bbox() {
+            None => runs.push(false, (w * h) as u64),
+            Some(b) => {
+                let (x0, x1) = (b.x0 as usize, b.x1 as usize);
+                let (y0, y1) = (b.y0 as usize, b.y1 as usize);
+                runs.push(false, (x0 * h) as u64);
+                for x in x0..x1 {
+                    runs.push(false, y0 as u64);
+                    for y in y0..y1 {
+                        runs.push(self.get_index(y * w + x), 1);
+                    }
+                    runs.push(false, (h - y1) as u64);
                 }
-                run += 1;
+                runs.push(false, ((w - x1) * h) as u64);
             }
         }
-        counts.push(run);
         Rle {
             height: self.height,
             width: self.width,
-            counts,
+            counts: runs.finish(),
         }
     }
 
@@ -337,6 +361,33 @@ impl Mask {
             pos += c;
         }
         Ok(m)
+    }
+}
+
+/// Accumulates pixels into COCO runs (alternating, starting with zeros).
+#[derive(Default)]
+struct RunBuilder {
+    counts: Vec<u32>,
+    cur: bool,
+    run: u64,
+}
+
+impl RunBuilder {
+    fn push(&mut self, v: bool, n: u64) {
+        if n == 0 {
+            return;
+        }
+        if v != self.cur {
+            self.counts.push(self.run as u32);
+            self.run = 0;
+            self.cur = v;
+        }
+        self.run += n;
+    }
+
+    fn finish(mut self) -> Vec<u32> {
+        self.counts.push(self.run as u32);
+        self.counts
     }
 }
 
@@ -517,6 +568,16 @@ mod tests {
         assert_eq!(rle.counts, vec![1, 2, 5, 1, 3]);
         // Runs after the third are stored as deltas: 1-2 = -1 -> 'O', 3-5 = -2 -> 'N'.
         assert_eq!(rle.to_coco_string(), "125ON");
+        // Edge cases of the box-limited scan: full, empty, corners, a box touching the bottom.
+        assert_eq!(
+            Mask::from_fn(3, 4, |_, _| true).to_rle().counts,
+            vec![0, 12]
+        );
+        assert_eq!(Mask::new(3, 4).to_rle().counts, vec![12]);
+        let corners = Mask::from_fn(3, 4, |x, y| (x, y) == (0, 0) || (x, y) == (2, 3));
+        assert_eq!(corners.to_rle().counts, vec![0, 1, 10, 1]);
+        let bottom = Mask::from_fn(3, 4, |x, y| x >= 1 && y >= 2);
+        assert_eq!(bottom.to_rle().counts, vec![6, 2, 2, 2]);
     }
 
     #[test]
@@ -551,6 +612,9 @@ mod tests {
         let m = Mask::from_fn(31, 17, |x, y| (x + y) % 3 == 0);
         assert_eq!(Mask::from_gray(&m.to_gray(), 127), m);
         let big = Mask::from_box(40, 40, &BBox::new(10.0, 10.0, 30.0, 30.0));
+        let moved = big.translate(15, -12);
+        assert_eq!(moved.bbox(), Some(BBox::new(25.0, 0.0, 40.0, 18.0)));
+        assert_eq!(moved.area(), 15 * 18);
         let small = big.resize(20, 20);
         assert_eq!(small.bbox(), Some(BBox::new(5.0, 5.0, 15.0, 15.0)));
     }

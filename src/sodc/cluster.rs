@@ -69,6 +69,10 @@ pub struct ClusterParams {
     /// Groups smaller than this fraction of the largest group are dropped: a few false seeds (on
     /// the hand, on a neighbour) that happen to agree form a small group of their own.
     pub min_group_fraction: f64,
+    /// A group whose box matches a seen hand (IoU ≥ 0.5) in at least this share of its frames
+    /// follows the hand, not an object: false seeds on the hand agree with each other as well
+    /// as real ones do. Held objects match the hand box only while held, and rarely at IoU 0.5.
+    pub max_hand_follow: f64,
 }
 
 impl Default for ClusterParams {
@@ -82,6 +86,7 @@ impl Default for ClusterParams {
             noise: NoisePolicy::Distinct,
             min_group_tracks: 2,
             min_group_fraction: 0.2,
+            max_hand_follow: 0.5,
         }
     }
 }
@@ -96,6 +101,8 @@ pub enum Discard {
     SmallGroup { group_size: usize, needed: usize },
     /// No box in any frame.
     Empty,
+    /// Part of a group that moves with a seen hand.
+    FollowsHand { share: f64 },
 }
 
 /// One cluster track: a seed's joined tracks (or a single track).
@@ -293,7 +300,12 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
         .max((params.min_group_fraction * largest as f64).ceil() as usize);
     let mut kept: Vec<Vec<u32>> = Vec::new();
     for g in groups {
-        if g.len() < needed {
+        let follow = hand_follow_share(set, &units, &g, &frame_labels);
+        if follow >= params.max_hand_follow {
+            for &u in &g {
+                units[u as usize].discard = Some(Discard::FollowsHand { share: follow });
+            }
+        } else if g.len() < needed {
             for &u in &g {
                 units[u as usize].discard = Some(Discard::SmallGroup {
                     group_size: g.len(),
@@ -333,6 +345,75 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
         objects,
         timings,
     })
+}
+
+/// Share of the frames where group `g` has boxes in which its consensus box (the mean of its
+/// boxes in the most common step-3a cluster) has IoU ≥ 0.5 with a seen hand.
+fn hand_follow_share(
+    set: &TrackSet,
+    units: &[Unit],
+    g: &[u32],
+    frame_labels: &[Vec<(u32, i32)>],
+) -> f64 {
+    if set.hands.is_empty() {
+        return 0.0;
+    }
+    let mut hands: Vec<Vec<crate::primitives::BBox>> = vec![Vec::new(); frame_labels.len()];
+    for h in &set.hands {
+        hands[h.frame as usize].push(h.bbox);
+    }
+    let mut in_group = vec![false; set.tracks.len()];
+    for &u in g {
+        for &t in &units[u as usize].tracks {
+            in_group[t as usize] = true;
+        }
+    }
+    let (mut frames, mut following) = (0usize, 0usize);
+    for (f, fl) in frame_labels.iter().enumerate() {
+        let mine: Vec<(u32, i32)> = fl
+            .iter()
+            .copied()
+            .filter(|(t, _)| in_group[*t as usize])
+            .collect();
+        if mine.is_empty() {
+            continue;
+        }
+        frames += 1;
+        let mut labels: Vec<i32> = mine.iter().map(|m| m.1).collect();
+        labels.sort_unstable();
+        let (mut best, mut best_n, mut i) = (labels[0], 0, 0);
+        while i < labels.len() {
+            let n = labels[i..].iter().take_while(|l| **l == labels[i]).count();
+            if n > best_n {
+                (best, best_n) = (labels[i], n);
+            }
+            i += n;
+        }
+        let boxes: Vec<crate::primitives::BBox> = mine
+            .iter()
+            .filter(|m| m.1 == best)
+            .filter_map(|m| set.tracks[m.0 as usize].point_at(f as u32).map(|p| p.bbox))
+            .collect();
+        let k = boxes.len().max(1) as f32;
+        let mean = boxes
+            .iter()
+            .fold(crate::primitives::BBox::default(), |a, b| {
+                crate::primitives::BBox::new(
+                    a.x0 + b.x0 / k,
+                    a.y0 + b.y0 / k,
+                    a.x1 + b.x1 / k,
+                    a.y1 + b.y1 / k,
+                )
+            });
+        if hands[f].iter().any(|h| h.iou(&mean) >= 0.5) {
+            following += 1;
+        }
+    }
+    if frames == 0 {
+        0.0
+    } else {
+        following as f64 / frames as f64
+    }
 }
 
 /// Neighbourhoods under IoU ≥ `iou_min`.

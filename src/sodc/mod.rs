@@ -6,4 +6,6 @@ pub mod assemble;
 pub mod cluster;
 pub mod dbscan;
 pub mod metrics;
+pub mod oracle;
+pub mod seed;
 pub mod track;

@@ -5,7 +5,6 @@
 //! yields tens of thousands of track masks, and clustering needs only their boxes; masks are
 //! decoded just for the final per-frame vote.
 
-use std::io::{Read, Write};
 use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
@@ -84,6 +83,16 @@ pub struct VideoRef {
     pub path: Option<String>,
 }
 
+/// A hand the seeder saw (palm and fingers box), carried along so consolidation can tell
+/// groups that follow the hand from groups that follow an object.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HandBox {
+    pub frame: u32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub side: Option<Side>,
+    pub bbox: BBox,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrackSet {
     pub format: String,
@@ -92,6 +101,9 @@ pub struct TrackSet {
     #[serde(default)]
     pub producer: String,
     pub tracks: Vec<Track>,
+    /// Hands seen per frame (empty when the seeder reports none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub hands: Vec<HandBox>,
 }
 
 impl TrackSet {
@@ -101,6 +113,7 @@ impl TrackSet {
             video,
             producer: producer.into(),
             tracks,
+            hands: Vec::new(),
         }
     }
 
@@ -129,6 +142,15 @@ impl TrackSet {
             v.height
         );
         ensure!(!self.tracks.is_empty(), "track set holds no tracks");
+        for (i, h) in self.hands.iter().enumerate() {
+            ensure!(
+                h.frame < v.num_frames && h.bbox.is_finite(),
+                "hands[{i}]: frame {} / box {:?} invalid (video has {} frames)",
+                h.frame,
+                h.bbox,
+                v.num_frames
+            );
+        }
         let mut ids = std::collections::HashSet::new();
         for t in &self.tracks {
             ensure!(ids.insert(t.id), "track id {} appears twice", t.id);
@@ -188,23 +210,9 @@ impl TrackSet {
         Ok(())
     }
 
-    /// Read JSON, or gzip-compressed JSON (detected by its magic bytes), and validate.
-    ///
-    /// Gzipped JSON is the compact form for real videos: RLE strings compress ~4× and the file
-    /// stays inspectable with `zcat | jq`.
+    /// Read JSON or gzipped JSON ([`crate::util::read_json_gz`]) and validate.
     pub fn load(path: &Path) -> Result<TrackSet> {
-        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-        let json = if bytes.starts_with(&[0x1f, 0x8b]) {
-            let mut out = Vec::new();
-            flate2::read::GzDecoder::new(&bytes[..])
-                .read_to_end(&mut out)
-                .with_context(|| format!("decompressing {}", path.display()))?;
-            out
-        } else {
-            bytes
-        };
-        let set: TrackSet = serde_json::from_slice(&json)
-            .with_context(|| format!("parsing track set {}", path.display()))?;
+        let set: TrackSet = crate::util::read_json_gz(path)?;
         set.validate()
             .with_context(|| format!("invalid track set {}", path.display()))?;
         Ok(set)
@@ -212,15 +220,7 @@ impl TrackSet {
 
     /// Write JSON, gzip-compressed when the name ends in `.gz`; atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let json = serde_json::to_vec(self).context("serialising track set")?;
-        let bytes = if path.extension().is_some_and(|e| e == "gz") {
-            let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
-            enc.write_all(&json)?;
-            enc.finish()?
-        } else {
-            json
-        };
-        crate::util::atomic_write(path, &bytes)
+        crate::util::write_json_gz(path, self)
     }
 }
 
