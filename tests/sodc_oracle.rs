@@ -58,7 +58,13 @@ fn every_preset_meets_the_bar() {
         Preset::Sequential,
         Preset::Distractors,
     ] {
-        let m = run(p, std::env::var("SODC_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(1));
+        let m = run(
+            p,
+            std::env::var("SODC_SEED")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(1),
+        );
         if !m.meets_bar() {
             failed.push(p.name());
         }

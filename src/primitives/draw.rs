@@ -115,6 +115,24 @@ pub fn draw_labeled_box(img: &mut RgbImage, b: &BBox, label: &str, color: Rgb<u8
     draw_text(img, b.x0 as i32, ty, label, Rgb([255, 255, 255]), color, 1);
 }
 
+/// `n` indices spread evenly over `0..frames`, first and last included: which frames (or items)
+/// a contact sheet of `n` tiles shows.
+pub fn evenly_spaced(frames: usize, n: usize) -> Vec<usize> {
+    if frames == 0 {
+        return Vec::new();
+    }
+    let n = n.min(frames).max(1);
+    (0..n)
+        .map(|k| {
+            if n == 1 {
+                0
+            } else {
+                k * (frames - 1) / (n - 1)
+            }
+        })
+        .collect()
+}
+
 /// Tile images into a grid of `cols` columns, each scaled to `thumb_w` wide (aspect kept), with an
 /// optional caption per tile.
 pub fn contact_sheet(tiles: &[(RgbImage, String)], cols: usize, thumb_w: u32) -> RgbImage {

@@ -4,8 +4,10 @@
 
 pub mod assemble;
 pub mod cluster;
+pub mod dataset;
 pub mod dbscan;
 pub mod metrics;
 pub mod oracle;
+pub mod review;
 pub mod seed;
 pub mod track;

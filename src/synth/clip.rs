@@ -184,7 +184,7 @@ impl Clip {
         let pb = util::progress(n as u64, what);
         let mut frames = Vec::with_capacity(n);
         let picks = if sheet.is_some() {
-            overlay::sheet_frames(n, 12)
+            crate::primitives::draw::evenly_spaced(n, 12)
         } else {
             Vec::new()
         };

@@ -57,23 +57,6 @@ pub fn draw_frame_gt(img: &mut RgbImage, objects: &[ObjectInfo], f: &FrameGt) {
     }
 }
 
-/// Frames to show on a sheet of `n` tiles out of `frames`.
-pub fn sheet_frames(frames: usize, n: usize) -> Vec<usize> {
-    if frames == 0 {
-        return Vec::new();
-    }
-    let n = n.min(frames).max(1);
-    (0..n)
-        .map(|k| {
-            if n == 1 {
-                0
-            } else {
-                k * (frames - 1) / (n - 1)
-            }
-        })
-        .collect()
-}
-
 /// Four columns of 320-pixel-wide tiles.
 pub fn sheet(tiles: &[(RgbImage, String)]) -> RgbImage {
     contact_sheet(tiles, 4, 320)
