@@ -7,6 +7,7 @@
 
 pub mod demo;
 pub mod eval;
+pub mod models;
 pub mod primitives;
 pub mod report;
 pub mod synth;

@@ -1,0 +1,187 @@
+//! EfficientNet-Lite0 backbone: stride-8/16/32 feature maps for the detector, logits for checks.
+//!
+//! One optimised tract plan per input size (kept in a small cache) so repeated frames of a video
+//! reuse it; the plan is cut at the requested outputs so `features` never computes the
+//! classifier.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use anyhow::{Context, Result, ensure};
+use image::RgbImage;
+
+use super::runtime::{self, Plan};
+use super::{ModelId, ModelPaths, imgops};
+
+/// Input sides must be multiples of this (the c5 stride).
+pub const STRIDE: usize = 32;
+/// ImageNet evaluation size and centre-crop fraction (TF EfficientNet's 224 / (224 + 32)).
+pub const CLASSIFY_SIZE: u32 = 224;
+const CROP_FRACTION: f32 = 0.875;
+
+/// A CHW feature map (batch 1).
+#[derive(Debug, Clone)]
+pub struct FeatureMap {
+    pub channels: usize,
+    pub height: usize,
+    pub width: usize,
+    pub data: Vec<f32>,
+}
+
+impl FeatureMap {
+    pub fn at(&self, c: usize, y: usize, x: usize) -> f32 {
+        self.data[(c * self.height + y) * self.width + x]
+    }
+}
+
+/// c3 (stride 8, 40 ch), c4 (stride 16, 112 ch), c5 (stride 32, 1280 ch) of one image.
+#[derive(Debug, Clone)]
+pub struct Features {
+    pub c3: FeatureMap,
+    pub c4: FeatureMap,
+    pub c5: FeatureMap,
+    /// The image size, and the padded size the network saw (image at the top-left).
+    pub image_size: (u32, u32),
+    pub padded_size: (u32, u32),
+}
+
+pub struct Backbone {
+    path: PathBuf,
+    plans: Mutex<HashMap<(usize, usize, bool), Plan>>,
+}
+
+impl Backbone {
+    pub fn load(paths: &ModelPaths) -> Result<Self> {
+        Self::from_file(&paths.onnx(ModelId::EfficientNetLite0)?)
+    }
+
+    pub fn from_file(path: &Path) -> Result<Self> {
+        ensure!(
+            path.exists(),
+            "{} not found (run `showtell models fetch`)",
+            path.display()
+        );
+        Ok(Self {
+            path: path.to_path_buf(),
+            plans: Mutex::new(HashMap::new()),
+        })
+    }
+
+    fn plan(&self, h: usize, w: usize, logits: bool) -> Result<Plan> {
+        let mut plans = self
+            .plans
+            .lock()
+            .map_err(|_| anyhow::anyhow!("backbone plan cache poisoned"))?;
+        if let Some(p) = plans.get(&(h, w, logits)) {
+            return Ok(p.clone());
+        }
+        let outs: &[&str] = if logits {
+            &["logits"]
+        } else {
+            &["c3", "c4", "c5"]
+        };
+        let p = runtime::load_onnx(&self.path, &[&[1, 3, h, w]], Some(outs))?;
+        if plans.len() >= 8 {
+            plans.clear();
+        }
+        plans.insert((h, w, logits), p.clone());
+        Ok(p)
+    }
+
+    /// Feature maps of `img`, zero-padded (in normalised space) right/bottom to multiples of 32.
+    pub fn features(&self, img: &RgbImage) -> Result<Features> {
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        ensure!(w > 0 && h > 0, "empty image");
+        let pw = w.div_ceil(STRIDE) * STRIDE;
+        let ph = h.div_ceil(STRIDE) * STRIDE;
+        let input = imgops::nchw_padded(img, pw, ph, |_, v| normalise(v));
+        let plan = self.plan(ph, pw, false)?;
+        let outs = runtime::run(&plan, vec![input])?;
+        ensure!(outs.len() == 3, "backbone returned {} outputs", outs.len());
+        let maps: Vec<FeatureMap> = outs.iter().map(to_map).collect::<Result<_>>()?;
+        let mut it = maps.into_iter();
+        let (c3, c4, c5) = match (it.next(), it.next(), it.next()) {
+            (Some(a), Some(b), Some(c)) => (a, b, c),
+            _ => anyhow::bail!("backbone outputs missing"),
+        };
+        ensure!(
+            c3.channels == 40 && c4.channels == 112 && c5.channels == 1280,
+            "unexpected channel counts {} {} {}",
+            c3.channels,
+            c4.channels,
+            c5.channels
+        );
+        Ok(Features {
+            c3,
+            c4,
+            c5,
+            image_size: (w as u32, h as u32),
+            padded_size: (pw as u32, ph as u32),
+        })
+    }
+
+    /// ImageNet-1k logits of the centre crop of `img`, resized to 224×224.
+    pub fn classify(&self, img: &RgbImage) -> Result<Vec<f32>> {
+        let (w, h) = (img.width(), img.height());
+        ensure!(w > 0 && h > 0, "empty image");
+        let side = ((w.min(h) as f32) * CROP_FRACTION).round().max(1.0) as u32;
+        let crop =
+            image::imageops::crop_imm(img, (w - side) / 2, (h - side) / 2, side, side).to_image();
+        let x = imgops::resize_rgb(&crop, CLASSIFY_SIZE, CLASSIFY_SIZE);
+        let s = CLASSIFY_SIZE as usize;
+        let input = imgops::nchw_padded(&x, s, s, |_, v| normalise(v));
+        let outs = runtime::run(&self.plan(s, s, true)?, vec![input])?;
+        let logits = runtime::floats(outs.first().context("no logits")?)?;
+        ensure!(logits.len() == 1000, "{} logits", logits.len());
+        Ok(logits.to_vec())
+    }
+}
+
+/// EfficientNet-Lite's input normalisation.
+fn normalise(v: u8) -> f32 {
+    (v as f32 - 127.0) / 128.0
+}
+
+fn to_map(t: &tract_onnx::prelude::Tensor) -> Result<FeatureMap> {
+    let s = t.shape();
+    ensure!(s.len() == 4 && s[0] == 1, "feature map of shape {s:?}");
+    Ok(FeatureMap {
+        channels: s[1],
+        height: s[2],
+        width: s[3],
+        data: runtime::floats(t)?.to_vec(),
+    })
+}
+
+/// Softmax probabilities of the `k` best classes, best first.
+pub fn top_k(logits: &[f32], k: usize) -> Vec<(usize, f32)> {
+    let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f32> = logits.iter().map(|v| (v - m).exp()).collect();
+    let z: f32 = e.iter().sum();
+    let mut idx: Vec<usize> = (0..logits.len()).collect();
+    idx.sort_by(|&a, &b| logits[b].total_cmp(&logits[a]));
+    idx.into_iter().take(k).map(|i| (i, e[i] / z)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn top_k_orders_and_normalises() {
+        let t = top_k(&[0.0, 2.0, 1.0], 2);
+        assert_eq!(t[0].0, 1);
+        assert_eq!(t[1].0, 2);
+        let z = 1.0 + 2f32.exp() + 1f32.exp();
+        assert!((t[0].1 - 2f32.exp() / z).abs() < 1e-6);
+    }
+
+    #[test]
+    fn missing_file_is_named() {
+        let err = Backbone::from_file(Path::new("/nonexistent/effnet.onnx"))
+            .err()
+            .unwrap();
+        assert!(format!("{err:#}").contains("/nonexistent/effnet.onnx"));
+    }
+}

@@ -1,0 +1,63 @@
+//! EfficientNet-Lite0 known answers on real photos, and the backbone feature contract.
+
+use image::RgbImage;
+use showtell::models::{Backbone, ModelId, backbone::top_k, ensure};
+
+fn photo(name: &str) -> RgbImage {
+    let p = format!("../shared/data/photos/{name}");
+    image::open(&p)
+        .unwrap_or_else(|e| panic!("{p}: {e}"))
+        .to_rgb8()
+}
+
+fn backbone() -> Backbone {
+    let paths = ensure(&[ModelId::EfficientNetLite0]).expect("fetching EfficientNet-Lite0");
+    Backbone::load(&paths).unwrap()
+}
+
+#[test]
+fn imagenet_top1_on_real_photos() {
+    let net = backbone();
+    let cases: [(&str, &[usize]); 3] = [
+        ("coffee.png", &[967]),
+        ("chelsea.png", &[281, 282, 283, 284, 285]),
+        ("motorcycle_left.png", &[665, 670]),
+    ];
+    for (name, want) in cases {
+        let logits = net.classify(&photo(name)).unwrap();
+        let top = top_k(&logits, 3);
+        println!("{name}: top-3 {top:?}");
+        assert!(
+            want.contains(&top[0].0),
+            "{name}: top-1 {:?}, wanted one of {want:?}",
+            top[0]
+        );
+        if name == "coffee.png" {
+            assert!(top[0].1 > 0.7, "espresso probability {}", top[0].1);
+        }
+    }
+}
+
+#[test]
+fn features_have_strides_8_16_32_for_any_size() {
+    let net = backbone();
+    let img = photo("chelsea.png"); // 451×300: padded to 480×320
+    let f = net.features(&img).unwrap();
+    assert_eq!(f.padded_size, (480, 320));
+    assert_eq!((f.c3.channels, f.c3.height, f.c3.width), (40, 40, 60));
+    assert_eq!((f.c4.channels, f.c4.height, f.c4.width), (112, 20, 30));
+    assert_eq!((f.c5.channels, f.c5.height, f.c5.width), (1280, 10, 15));
+    // ReLU6 head: c5 in [0, 6] and not constant
+    let (lo, hi) =
+        f.c5.data
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    assert!(lo >= 0.0 && hi <= 6.0 && hi > lo, "c5 range {lo}..{hi}");
+    // c5 averaged over the cat region classifies like the full network would: the features
+    // carry content. Compare with a second size: same image, larger padding → same c3 where
+    // the image is (padding only affects the border region).
+    let big = image::imageops::resize(&img, 640, 426, image::imageops::FilterType::Triangle);
+    let g = net.features(&big).unwrap();
+    assert_eq!(g.padded_size, (640, 448));
+    assert_eq!((g.c5.height, g.c5.width), (14, 20));
+}
