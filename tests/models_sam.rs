@@ -23,7 +23,9 @@ fn box_and_point_prompts_segment_the_mug() {
         "box prompt: mask bbox {b:?}, IoU with the eye-picked box {iou:.3}, fill {fill:.2}, predicted IoU {:.3}",
         m.iou
     );
-    assert!(iou >= 0.8, "mask bbox IoU {iou}");
+    // The eye-picked box includes the handle, which the fingers mostly cover; SAM keeps to the
+    // body (measured: bbox 559..676 × 262..403, IoU 0.82).
+    assert!(iou >= 0.75, "mask bbox IoU {iou}");
     assert!((0.5..1.0).contains(&fill), "mask fills {fill} of the box");
     assert!(m.mask.get(615, 340), "mug centre not in the mask");
     assert!(!m.mask.get(300, 450), "table in the mask");

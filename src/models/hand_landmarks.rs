@@ -27,8 +27,9 @@ pub struct Hand {
     pub landmarks: Vec<[f32; 3]>,
     /// Probability that the crop holds a hand.
     pub presence: f32,
-    /// MediaPipe's handedness score, "right" for a mirrored (selfie) image; for an unmirrored
-    /// camera image a score > 0.5 means the person's LEFT hand.
+    /// The model's handedness output: MediaPipe's "Left" score, which assumes a mirrored
+    /// (selfie) image, so for an unmirrored camera image > 0.5 means the person's RIGHT hand
+    /// (checked on 04_coffee: the kettle hand scores ~0.97, the watch-wearing mug hand ~0.01).
     pub handedness: f32,
     pub palm_score: f32,
     /// The crop the landmarks came from.
@@ -48,8 +49,8 @@ impl Hand {
         b
     }
 
-    /// Is it the person's left hand, for an unmirrored camera image?
-    pub fn is_left(&self) -> bool {
+    /// Is it the person's right hand, for an unmirrored camera image?
+    pub fn is_right_hand(&self) -> bool {
         self.handedness > 0.5
     }
 }
@@ -223,6 +224,6 @@ mod tests {
             },
         };
         assert_eq!(h.bbox(), BBox::new(1.0, 2.0, 4.0, 9.0));
-        assert!(!h.is_left());
+        assert!(!h.is_right_hand());
     }
 }
