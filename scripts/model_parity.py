@@ -92,6 +92,8 @@ def load_pth(data):
                 return collections.OrderedDict
             if name == "_rebuild_tensor_v2":
                 return lambda st, off, size, stride, *a: ("T", st, off, size, stride)
+            if name.endswith("Storage"):
+                return name
             return lambda *a: None
 
         def persistent_load(self, pid):
@@ -99,17 +101,16 @@ def load_pth(data):
 
     sd = U(bio).load()
     keys = pickle.load(bio)
+    types = {v[1][2]: v[1][1] for v in sd.values() if isinstance(v, tuple) and v[0] == "T"}
     store = {}
     for k in keys:
         n = int.from_bytes(bio.read(8), "little")
-        store[k] = bio.read(n * 4)
+        store[k] = bio.read(n * (8 if types[k] in ("LongStorage", "DoubleStorage") else 4))
     out = {}
     for name, v in sd.items():
-        if not (isinstance(v, tuple) and v[0] == "T") or v[1][1] is None:
+        if not (isinstance(v, tuple) and v[0] == "T") or v[1][1] != "FloatStorage":
             continue
         _, st, off, size, stride = v
-        if len(st) < 3 or st[2] not in store or len(store[st[2]]) != st[4] * 4:
-            continue
         buf = np.frombuffer(store[st[2]], dtype="<f4")
         out[name] = np.lib.stride_tricks.as_strided(
             buf[off:], shape=size, strides=[s * 4 for s in stride]).copy()

@@ -2,7 +2,7 @@
 //! 120 at 960×540: rim at y≈262, base y≈404, left side x≈556, handle tip x≈698).
 
 use showtell::models::{ModelId, Prompt, Sam, ensure};
-use showtell::primitives::BBox;
+use showtell::primitives::{BBox, draw};
 
 const FRAME: &str = "../shared/data/sam2_gallery/04_coffee_frames_960x540/00120.jpg";
 const MUG: BBox = BBox::new(556.0, 262.0, 698.0, 404.0);
@@ -28,6 +28,15 @@ fn box_and_point_prompts_segment_the_mug() {
     assert!(iou >= 0.75, "mask bbox IoU {iou}");
     assert!((0.5..1.0).contains(&fill), "mask fills {fill} of the box");
     assert!(m.mask.get(615, 340), "mug centre not in the mask");
+    if let Some(dir) = std::env::var_os("SHOWTELL_TEST_OUT") {
+        // for a look by eye: the mask, the prompt box (red) and the mask's box (green)
+        let mut vis = img.clone();
+        draw::overlay_mask(&mut vis, &m.mask, draw::palette(0), 0.5);
+        draw::draw_box(&mut vis, &MUG, image::Rgb([255, 0, 0]), 2);
+        draw::draw_box(&mut vis, &b, image::Rgb([0, 255, 0]), 1);
+        let p = std::path::Path::new(&dir).join("models_sam_mug.png");
+        showtell::util::save_image(&p, &vis).unwrap();
+    }
     assert!(!m.mask.get(300, 450), "table in the mask");
 
     // A single foreground click on the mug body finds the same object.

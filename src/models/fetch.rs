@@ -137,6 +137,7 @@ pub fn fetch(
 ) -> Result<Vec<(ModelId, Outcome)>> {
     std::fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
     let _lock = Lock::acquire(root)?;
+    remove_stale_staging(root);
     let todo: Vec<ModelId> = ids
         .iter()
         .copied()
@@ -178,6 +179,19 @@ pub fn fetch(
     }
     write_cache_manifest(root, manifest)?;
     Ok(out)
+}
+
+/// Staging directories left by a killed fetch (only ever touched under the lock).
+fn remove_stale_staging(root: &Path) {
+    let Ok(rd) = std::fs::read_dir(root) else {
+        return;
+    };
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with('.') && name.contains(".staging-") {
+            std::fs::remove_dir_all(e.path()).ok();
+        }
+    }
 }
 
 /// Copy every installed model into `dest` (verified), for `fetch --from` on an offline robot.
@@ -669,7 +683,10 @@ mod tests {
         let opts = FetchOptions {
             from: Some(dest.clone()),
         };
+        let stale = robot.path().join(".palm_detection.staging-killed");
+        std::fs::create_dir_all(&stale).unwrap();
         let got = fetch(robot.path(), &m, &ModelId::ALL, &opts).unwrap();
+        assert!(!stale.exists(), "stale staging directory left behind");
         assert!(got.iter().all(|(_, o)| *o == Outcome::Installed), "{got:?}");
         let again = fetch(robot.path(), &m, &ModelId::ALL, &opts).unwrap();
         assert!(again.iter().all(|(_, o)| *o == Outcome::AlreadyInstalled));

@@ -46,7 +46,7 @@ impl BBox {
 
     /// True when the box has no area (or is inverted or not finite).
     pub fn is_empty(&self) -> bool {
-        !(self.x1 > self.x0 && self.y1 > self.y0) || !self.is_finite()
+        !(self.x1 > self.x0 && self.y1 > self.y0 && self.is_finite())
     }
 
     pub fn is_finite(&self) -> bool {

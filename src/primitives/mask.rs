@@ -202,7 +202,7 @@ impl Mask {
         for m in masks {
             first.check_same_size(m)?;
         }
-        let mut counts = vec![0u16; 64];
+        let mut counts = [0u16; 64];
         for wi in 0..first.words.len() {
             if masks.iter().all(|m| m.words[wi] == 0) {
                 continue;
