@@ -138,10 +138,12 @@ pub fn fetch(
     std::fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
     let _lock = Lock::acquire(root)?;
     remove_stale_staging(root);
+    // Full hashes here (an explicit fetch repairs a corrupt file of the right size);
+    // `models::ensure` only pre-filters with the cheap check.
     let todo: Vec<ModelId> = ids
         .iter()
         .copied()
-        .filter(|&id| installed(root, manifest, id).is_err())
+        .filter(|&id| verify(root, manifest, id).is_err())
         .collect();
     let mut out: Vec<(ModelId, Outcome)> = ids
         .iter()
