@@ -67,3 +67,9 @@ pub fn set_threads(n: usize) {
         set_default_executor(Executor::multithread(n));
     }
 }
+
+/// Below this many matmul panels tract runs a product on one thread (tract's default 64);
+/// 0 threads every product. Only matters with [`set_threads`] > 1.
+pub fn set_threading_panel_threshold(panels: usize) {
+    tract_linalg::multithread::set_threading_panel_threshold(panels);
+}
