@@ -53,9 +53,7 @@ fn features_have_strides_8_16_32_for_any_size() {
             .iter()
             .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
     assert!(lo >= 0.0 && hi <= 6.0 && hi > lo, "c5 range {lo}..{hi}");
-    // c5 averaged over the cat region classifies like the full network would: the features
-    // carry content. Compare with a second size: same image, larger padding → same c3 where
-    // the image is (padding only affects the border region).
+    // A second size gets its own plan: 640×426 pads to 640×448.
     let big = image::imageops::resize(&img, 640, 426, image::imageops::FilterType::Triangle);
     let g = net.features(&big).unwrap();
     assert_eq!(g.padded_size, (640, 448));
