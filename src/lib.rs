@@ -8,6 +8,7 @@
 pub mod coco;
 pub mod demo;
 pub mod eval;
+pub mod models;
 pub mod primitives;
 pub mod report;
 pub mod sodc;
