@@ -19,6 +19,8 @@ enum Command {
     Eval(showtell::eval::cli::EvalArgs),
     /// DAVIS video-object-segmentation J and F for mask sequences.
     EvalVos(showtell::eval::cli::EvalVosArgs),
+    /// Inspect an MP4/MOV or frame folder, or extract its frames.
+    Video(showtell::video::cli::VideoArgs),
 }
 
 fn main() -> Result<()> {
@@ -35,5 +37,6 @@ fn main() -> Result<()> {
         Command::Synth(a) => showtell::synth::cli::run(a),
         Command::Eval(a) => showtell::eval::cli::run_eval(a),
         Command::EvalVos(a) => showtell::eval::cli::run_eval_vos(a),
+        Command::Video(a) => showtell::video::cli::run(a),
     }
 }
