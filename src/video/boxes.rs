@@ -28,6 +28,8 @@ pub(crate) struct TopLevel {
     pub moov: Option<(u64, u64)>,
     /// Set when a box runs past the end of the file: `(fourcc, start, declared size)`.
     pub overrun: Option<([u8; 4], u64, u64)>,
+    /// End of the last box that lies wholly inside the file.
+    pub complete_end: u64,
 }
 
 /// Top-level box types we expect in an MP4/MOV; used to decide whether a file is one at all.
@@ -79,6 +81,7 @@ pub(crate) fn scan_top_level<R: Read + Seek>(
             },
         };
         top.boxes.push(fourcc);
+        top.complete_end = end;
         if &fourcc == b"moov" && top.moov.is_none() {
             top.moov = Some((pos, end - pos));
         }

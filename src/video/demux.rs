@@ -179,14 +179,25 @@ impl<R: Read + Seek> Mp4Demuxer<R> {
 
         let moov_body = read_moov(&mut reader, moov_at, moov_len, file_len, &path)?;
         let summaries = boxes::track_summaries(&moov_body);
+        // Judge the codec before the `mp4` crate parses the index: it would fail on (or drop)
+        // sample entries it does not know, and "cannot parse" is not what a user needs to hear.
+        let track_id = check_codecs(&summaries, &path)?;
 
         reader.seek(SeekFrom::Start(0)).map_err(io("seeking"))?;
-        let parsed = mp4::Mp4Reader::read_header(&mut reader, file_len)
+        // Only the complete boxes: a cut `mdat` after the index is reported per sample below.
+        let parsed = mp4::Mp4Reader::read_header(&mut reader, top.complete_end)
             .map_err(|e| map_mp4_error(e, &path))?;
         let moov = parsed.moov.clone();
         drop(parsed);
 
-        let index = select_track(&moov, &summaries, &path)?;
+        let index = moov
+            .traks
+            .iter()
+            .position(|t| t.tkhd.track_id == track_id && t.mdia.minf.stbl.stsd.avc1.is_some())
+            .ok_or_else(|| VideoError::Corrupt {
+                path: path.clone(),
+                detail: format!("the 'avc1' entry of track {track_id} could not be read"),
+            })?;
         let track = build_track(&moov, index, &summaries, file_len, &path)?;
         Ok(Self {
             reader,
@@ -370,54 +381,35 @@ fn is_hevc(fourcc: &str) -> bool {
     matches!(fourcc, "hvc1" | "hev1" | "dvh1" | "dvhe")
 }
 
-/// Index in `moov.traks` of the first video track that is H.264; otherwise an error naming what
-/// the video tracks are. (`mp4` does not export its box types, so tracks travel by index.)
-fn select_track(moov: &mp4::MoovBox, summaries: &[TrackSummary], path: &Path) -> Result<usize> {
-    let summary_of = |id: u32| summaries.iter().find(|s| s.track_id == id);
-    let mut videos: Vec<(usize, String)> = Vec::new();
-    for (index, trak) in moov.traks.iter().enumerate() {
-        let is_video = trak.mdia.hdlr.handler_type == (*b"vide").into();
-        if !is_video {
-            continue;
-        }
-        let fourcc = if trak.mdia.minf.stbl.stsd.avc1.is_some() {
-            "avc1".to_string()
-        } else {
-            summary_of(trak.tkhd.track_id)
-                .and_then(|s| s.entry.clone())
-                .unwrap_or_else(|| {
-                    if trak.mdia.minf.stbl.stsd.hev1.is_some() {
-                        "hev1".into()
-                    } else {
-                        "unknown".into()
-                    }
-                })
-        };
-        videos.push((index, fourcc));
+/// Track id of the first H.264 video track; otherwise an error naming what the video tracks are.
+fn check_codecs(summaries: &[TrackSummary], path: &Path) -> Result<u32> {
+    let videos: Vec<&TrackSummary> = summaries.iter().filter(|s| s.handler == "vide").collect();
+    if let Some(t) = videos.iter().find(|t| t.entry.as_deref() == Some("avc1")) {
+        return Ok(t.track_id);
     }
-    if let Some((index, _)) = videos.iter().find(|(_, f)| f == "avc1") {
-        return Ok(*index);
-    }
-    match videos.first() {
-        None => Err(VideoError::NoVideoTrack {
+    let Some(first) = videos.first() else {
+        return Err(VideoError::NoVideoTrack {
             path: path.to_path_buf(),
             found: describe_tracks(summaries),
-        }),
-        Some((_, f)) if is_hevc(f) => Err(VideoError::Hevc {
+        });
+    };
+    let fourcc = first.entry.clone().unwrap_or_else(|| "none".into());
+    Err(match fourcc.as_str() {
+        f if is_hevc(f) => VideoError::Hevc {
             path: path.to_path_buf(),
-            fourcc: f.clone(),
-        }),
-        Some((_, f)) if f == "avc3" => Err(VideoError::UnsupportedH264 {
+            fourcc,
+        },
+        "avc3" => VideoError::UnsupportedH264 {
             path: path.to_path_buf(),
             detail: "H.264 with in-band parameter sets ('avc3') is not supported: remux to 'avc1' \
                      (e.g. `ffmpeg -i in.mp4 -c copy -tag:v avc1 out.mp4`) or pass a folder of frames"
                 .into(),
-        }),
-        Some((_, f)) => Err(VideoError::UnsupportedCodec {
+        },
+        _ => VideoError::UnsupportedCodec {
             path: path.to_path_buf(),
-            fourcc: f.clone(),
-        }),
-    }
+            fourcc,
+        },
+    })
 }
 
 fn profile_name(idc: u8, compat: u8) -> &'static str {

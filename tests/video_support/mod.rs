@@ -7,7 +7,9 @@ use std::path::Path;
 
 use image::RgbImage;
 use openh264::OpenH264API;
-use openh264::encoder::{BitRate, Encoder, EncoderConfig, FrameRate, IntraFramePeriod};
+use openh264::encoder::{
+    Encoder, EncoderConfig, FrameRate, IntraFramePeriod, QpRange, RateControlMode,
+};
 use openh264::formats::{RgbSliceU8, YUVBuffer};
 
 pub const GALLERY: &str = "../shared/data/sam2_gallery";
@@ -51,14 +53,16 @@ pub fn split_annexb(buf: &[u8]) -> Vec<&[u8]> {
     out
 }
 
-/// Encode frames (even width and height) as Constrained Baseline H.264 with an IDR every
-/// `idr_period` frames.
-pub fn encode(frames: &[RgbImage], fps: f32, bitrate_bps: u32, idr_period: u32) -> Clip {
+/// Encode frames (even width and height) as Constrained Baseline H.264 at QP 18–24 with an IDR
+/// every `idr_period` frames.
+pub fn encode(frames: &[RgbImage], fps: f32, idr_period: u32) -> Clip {
     let (w, h) = frames[0].dimensions();
     let config = EncoderConfig::new()
-        .bitrate(BitRate::from_bps(bitrate_bps))
         .max_frame_rate(FrameRate::from_hz(fps))
         .skip_frames(false)
+        // Fixed quality: every frame is coded (no skipping) and rate control stays quiet.
+        .rate_control_mode(RateControlMode::Off)
+        .qp(QpRange::new(18, 24))
         .intra_frame_period(IntraFramePeriod::from_num_frames(idr_period));
     let mut enc = Encoder::with_api_config(OpenH264API::from_source(), config).unwrap();
     let mut clip = Clip {
