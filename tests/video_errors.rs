@@ -306,7 +306,11 @@ fn garbage_slice_data_is_an_error_or_skipped() {
         ..small()
     };
     let mut src = open_bytes(f, &opts).unwrap();
-    let n = src.by_ref().map(|f| f.unwrap()).count();
+    let mut n = 0;
+    for f in src.by_ref() {
+        f.unwrap();
+        n += 1;
+    }
     assert_eq!(n + src.skipped().len(), 287, "skipped {:?}", src.skipped());
     eprintln!(
         "garbage in samples 30, 31, 120: {n} frames decoded, skipped {:?}",

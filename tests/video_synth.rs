@@ -212,3 +212,23 @@ mod folders {
         assert_eq!(src.info().timestamps, vec![0.0, 0.25, 0.5]);
     }
 }
+
+/// Writes the fuzzer's seed inputs (`fuzz/seeds/`): tiny valid MP4s, so that mutation starts
+/// from files that reach the decoder. Run with `--ignored` after changing the muxing.
+#[test]
+#[ignore = "writes fuzz/seeds"]
+fn write_fuzz_seeds() {
+    let dir = Path::new("fuzz/seeds");
+    std::fs::create_dir_all(dir).unwrap();
+    let frames = moving_frames(4, 32, 32);
+    let clip = encode(&frames, 30.0, 2);
+    let plain = mux(&clip, 30, 1);
+    std::fs::write(dir.join("tiny_baseline.mp4"), &plain).unwrap();
+    let mut rotated = plain.clone();
+    set_matrix(&mut rotated, 0, 1 << 16, -(1 << 16), 0);
+    std::fs::write(dir.join("tiny_rotated.mp4"), &rotated).unwrap();
+    // Each seed decodes, so the fuzzer starts from the happy path.
+    for seed in [plain, rotated] {
+        assert_eq!(source(seed, &SourceOptions::default()).count(), 4);
+    }
+}

@@ -93,9 +93,7 @@ pub(crate) fn scan_top_level<R: Read + Seek>(
 impl TopLevel {
     /// Whether the first box looks like the start of an MP4/MOV file.
     pub fn looks_like_mp4(&self) -> bool {
-        self.boxes
-            .first()
-            .is_some_and(|b| KNOWN_TOP.iter().any(|k| *k == b))
+        self.boxes.first().is_some_and(|b| KNOWN_TOP.contains(&b))
     }
 }
 

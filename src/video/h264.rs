@@ -230,7 +230,12 @@ impl Picture<'_> {
     /// frames of 04_coffee this scores ~1.2 dB higher than bilinear chroma (see the
     /// `scaling_filter_survey` test), and it is the cheaper of the two.
     pub fn to_rgb(&self, colour: ColourSpace, out: &mut Vec<u8>) -> Result<(), DecodeError> {
-        out.resize(self.width as usize * self.height as usize * 3, 0);
+        let len = self.width as usize * self.height as usize * 3;
+        if out.len() != len {
+            // A fresh zeroed allocation (calloc: untouched pages) rather than `resize`, which
+            // would write every byte once before the conversion writes it again.
+            *out = vec![0u8; len];
+        }
         let planar = yuv::YuvPlanarImage {
             y_plane: self.y,
             y_stride: self.y_stride,
