@@ -413,3 +413,24 @@ mod folders {
         );
     }
 }
+
+/// Found by the fuzzer: a box of size 0 (or under 8) inside the index made the `mp4` crate loop
+/// forever. It must be a prompt, specific error.
+#[test]
+fn undersized_box_in_index_is_an_error_not_a_hang() {
+    let clip = video_support::encode(&video_support::moving_frames(2, 32, 32), 30.0, 2);
+    let good = video_support::mux(&clip, 30, 1);
+    for size in [0u32, 4, 7] {
+        let mut f = good.clone();
+        let stts = find_box(&f, b"stts", 0).unwrap();
+        f[stts..stts + 4].copy_from_slice(&size.to_be_bytes());
+        let t = std::time::Instant::now();
+        let e = open_bytes(f, &small()).err().unwrap();
+        assert!(t.elapsed().as_secs() < 2);
+        let m = msg(&e);
+        assert!(
+            m.contains(&format!("box 'stts' inside 'stbl' declares {size} bytes")),
+            "{m}"
+        );
+    }
+}

@@ -28,8 +28,6 @@ pub(crate) struct TopLevel {
     pub moov: Option<(u64, u64)>,
     /// Set when a box runs past the end of the file: `(fourcc, start, declared size)`.
     pub overrun: Option<([u8; 4], u64, u64)>,
-    /// End of the last box that lies wholly inside the file.
-    pub complete_end: u64,
 }
 
 /// Top-level box types we expect in an MP4/MOV; used to decide whether a file is one at all.
@@ -81,7 +79,6 @@ pub(crate) fn scan_top_level<R: Read + Seek>(
             },
         };
         top.boxes.push(fourcc);
-        top.complete_end = end;
         if &fourcc == b"moov" && top.moov.is_none() {
             top.moov = Some((pos, end - pos));
         }
@@ -225,6 +222,141 @@ fn parse_colr(colr: &[u8]) -> Option<ColourBox> {
         }),
         _ => None,
     }
+}
+
+/// Children of a container, strictly: every header is a plain 32-bit size of at least 8 that
+/// fits in the parent; up to 7 trailing zero bytes (a QuickTime terminator) are allowed.
+/// Returns `(fourcc, whole box bytes, body)`.
+fn strict_children<'a>(
+    body: &'a [u8],
+    parent: &str,
+) -> Result<Vec<([u8; 4], &'a [u8], &'a [u8])>, String> {
+    let mut out = Vec::new();
+    let mut pos = 0usize;
+    while pos < body.len() {
+        let rest = &body[pos..];
+        if rest.len() < 8 {
+            if rest.iter().all(|&b| b == 0) {
+                break;
+            }
+            return Err(format!(
+                "{} stray bytes at the end of '{parent}'",
+                rest.len()
+            ));
+        }
+        let size = u32::from_be_bytes([rest[0], rest[1], rest[2], rest[3]]) as usize;
+        let fourcc = [rest[4], rest[5], rest[6], rest[7]];
+        if size < 8 || size > rest.len() {
+            return Err(format!(
+                "box '{}' inside '{parent}' declares {size} bytes where {} remain (at least 8 needed)",
+                fourcc_str(&fourcc),
+                rest.len()
+            ));
+        }
+        out.push((fourcc, &rest[..size], &rest[8..size]));
+        pos += size;
+    }
+    Ok(out)
+}
+
+fn put_box(out: &mut Vec<u8>, fourcc: &[u8; 4], body: &[u8]) -> Result<(), String> {
+    let size = u32::try_from(body.len() + 8).map_err(|_| "box too large".to_string())?;
+    out.extend_from_slice(&size.to_be_bytes());
+    out.extend_from_slice(fourcc);
+    out.extend_from_slice(body);
+    Ok(())
+}
+
+/// The one child `fourcc` of a container (first if repeated), or an error naming what is missing.
+fn need<'a>(
+    kids: &[([u8; 4], &'a [u8], &'a [u8])],
+    fourcc: &[u8; 4],
+    parent: &str,
+) -> Result<(&'a [u8], &'a [u8]), String> {
+    kids.iter()
+        .find(|(f, _, _)| f == fourcc)
+        .map(|(_, whole, body)| (*whole, *body))
+        .ok_or_else(|| format!("'{parent}' has no '{}' box", fourcc_str(fourcc)))
+}
+
+/// A minimal MP4 (`ftyp` + `moov`) holding only the H.264 track `track_id` and the boxes we read
+/// from it, rebuilt from the original `moov` body.
+///
+/// Why: `mp4` 0.14 walks every container in the index and loops forever (or seeks backwards) on
+/// a child whose size is 0 or under 8, and parses boxes we never use (`udta`, `meta`, audio
+/// entries). Rebuilding keeps its parser to boxes we validated, with plain 8-byte headers.
+/// Sample offsets in `stco`/`co64` stay absolute, so samples are still read from the original.
+pub(crate) fn minimal_mp4(moov_body: &[u8], track_id: u32) -> Result<Vec<u8>, String> {
+    let moov_kids = strict_children(moov_body, "moov")?;
+    let trak = moov_kids
+        .iter()
+        .filter(|(f, _, _)| f == b"trak")
+        .find(|(_, _, body)| summarise_trak(body).track_id == track_id)
+        .map(|(_, _, body)| *body)
+        .ok_or_else(|| format!("track {track_id} not found in 'moov'"))?;
+    let trak_kids = strict_children(trak, "trak")?;
+    let (tkhd, _) = need(&trak_kids, b"tkhd", "trak")?;
+    let (_, mdia) = need(&trak_kids, b"mdia", "trak")?;
+    let mdia_kids = strict_children(mdia, "mdia")?;
+    let (mdhd, _) = need(&mdia_kids, b"mdhd", "mdia")?;
+    let (_, minf) = need(&mdia_kids, b"minf", "mdia")?;
+    let (_, stbl) = need(&strict_children(minf, "minf")?, b"stbl", "minf")?;
+    let stbl_kids = strict_children(stbl, "stbl")?;
+
+    // stsd: version/flags(4) entry_count(4), then the first sample entry; keep its 78 bytes of
+    // VisualSampleEntry fields and its avcC.
+    let (_, stsd) = need(&stbl_kids, b"stsd", "stbl")?;
+    let entries = strict_children(stsd.get(8..).unwrap_or_default(), "stsd")?;
+    let (fourcc, _, entry) = entries.first().ok_or("'stsd' has no sample entry")?;
+    let fixed = entry
+        .get(..78)
+        .ok_or_else(|| format!("'{}' sample entry is {} bytes, too short", fourcc_str(fourcc), entry.len()))?;
+    let (avcc, _) = need(&strict_children(&entry[78..], "avc1")?, b"avcC", "avc1")?;
+    let mut avc1 = fixed.to_vec();
+    avc1.extend_from_slice(avcc);
+    let mut stsd_body = vec![0, 0, 0, 0, 0, 0, 0, 1];
+    put_box(&mut stsd_body, fourcc, &avc1)?;
+
+    let mut stbl_body = Vec::new();
+    put_box(&mut stbl_body, b"stsd", &stsd_body)?;
+    for (f, whole, _) in &stbl_kids {
+        if [b"stts", b"ctts", b"stss", b"stsc", b"stsz", b"stco", b"co64"].contains(&f) {
+            stbl_body.extend_from_slice(whole);
+        }
+    }
+
+    // dinf with one self-contained 'url ' entry: required by the parser, meaningless to us.
+    const DINF: [u8; 28] = [
+        0, 0, 0, 28, b'd', b'r', b'e', b'f', 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 12, b'u', b'r', b'l',
+        b' ', 0, 0, 0, 1,
+    ];
+    let mut minf_body = Vec::new();
+    put_box(&mut minf_body, b"dinf", &DINF)?;
+    put_box(&mut minf_body, b"stbl", &stbl_body)?;
+
+    let mut hdlr = vec![0u8; 8];
+    hdlr.extend_from_slice(b"vide");
+    hdlr.extend_from_slice(&[0u8; 13]);
+    let mut mdia_body = mdhd.to_vec();
+    put_box(&mut mdia_body, b"hdlr", &hdlr)?;
+    put_box(&mut mdia_body, b"minf", &minf_body)?;
+
+    let mut trak_body = tkhd.to_vec();
+    put_box(&mut trak_body, b"mdia", &mdia_body)?;
+
+    // mvhd v0 with timescale 1000; its values are not used.
+    let mut mvhd = vec![0u8; 100];
+    mvhd[12..16].copy_from_slice(&1000u32.to_be_bytes());
+    mvhd[20..24].copy_from_slice(&0x0001_0000u32.to_be_bytes());
+    mvhd[24..26].copy_from_slice(&0x0100u16.to_be_bytes());
+    let mut moov = Vec::new();
+    put_box(&mut moov, b"mvhd", &mvhd)?;
+    put_box(&mut moov, b"trak", &trak_body)?;
+
+    let mut file = Vec::new();
+    put_box(&mut file, b"ftyp", b"isom\0\0\0\0isom")?;
+    put_box(&mut file, b"moov", &moov)?;
+    Ok(file)
 }
 
 #[cfg(test)]

@@ -183,12 +183,16 @@ impl<R: Read + Seek> Mp4Demuxer<R> {
         // sample entries it does not know, and "cannot parse" is not what a user needs to hear.
         let track_id = check_codecs(&summaries, &path)?;
 
-        reader.seek(SeekFrom::Start(0)).map_err(io("seeking"))?;
-        // Only the complete boxes: a cut `mdat` after the index is reported per sample below.
-        let parsed = mp4::Mp4Reader::read_header(&mut reader, top.complete_end)
+        let minimal = boxes::minimal_mp4(&moov_body, track_id).map_err(|detail| {
+            VideoError::Corrupt {
+                path: path.clone(),
+                detail: format!("in the 'moov' index: {detail}"),
+            }
+        })?;
+        let minimal_len = minimal.len() as u64;
+        let parsed = mp4::Mp4Reader::read_header(std::io::Cursor::new(minimal), minimal_len)
             .map_err(|e| map_mp4_error(e, &path))?;
-        let moov = parsed.moov.clone();
-        drop(parsed);
+        let moov = parsed.moov;
 
         let index = moov
             .traks
@@ -540,14 +544,15 @@ fn build_track(
     for (k, &s) in display.iter().enumerate() {
         rank[s] = k;
     }
-    let t0 = samples[display[0]].pts;
+    // Differences in i128: a hostile `ctts` can put times at both ends of the i64 range.
+    let t0 = i128::from(samples[display[0]].pts);
     let ts = f64::from(timescale);
     let timestamps: Vec<f64> = display
         .iter()
-        .map(|&s| (samples[s].pts - t0) as f64 / ts)
+        .map(|&s| (i128::from(samples[s].pts) - t0) as f64 / ts)
         .collect();
     let last = display[display.len() - 1];
-    let end = samples[last].pts + i64::from(table.deltas[last]);
+    let end = i128::from(samples[last].pts) + i128::from(table.deltas[last]);
     let duration = (end - t0) as f64 / ts;
     let fps = match table.uniform_delta {
         Some(d) if d > 0 => ts / f64::from(d),
