@@ -68,15 +68,19 @@ fn full_source(bytes: &[u8], resize: Option<Resize>) -> usize {
         resize,
         ..SourceOptions::default()
     };
-    Mp4Source::from_reader(
+    let source = Mp4Source::from_reader(
         Cursor::new(bytes),
         bytes.len() as u64,
         Path::new("bench.mp4"),
         &opts,
     )
-    .unwrap()
-    .map(|f| f.unwrap())
-    .count()
+    .unwrap();
+    let mut n = 0;
+    for frame in source {
+        std::hint::black_box(frame.unwrap());
+        n += 1;
+    }
+    n
 }
 
 struct Row {

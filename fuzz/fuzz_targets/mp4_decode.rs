@@ -21,7 +21,8 @@ fuzz_target!(|data: &[u8]| {
         ..SourceOptions::default()
     };
     let len = data.len() as u64;
-    if let Ok(source) = Mp4Source::from_reader(Cursor::new(data), len, Path::new("fuzz.mp4"), &opts) {
+    if let Ok(source) = Mp4Source::from_reader(Cursor::new(data), len, Path::new("fuzz.mp4"), &opts)
+    {
         for frame in source.take(32) {
             if frame.is_err() {
                 break;

@@ -224,13 +224,13 @@ fn parse_colr(colr: &[u8]) -> Option<ColourBox> {
     }
 }
 
+/// `(fourcc, whole box bytes, body)` of one child box.
+type Child<'a> = ([u8; 4], &'a [u8], &'a [u8]);
+
 /// Children of a container, strictly: every header is a plain 32-bit size of at least 8 that
 /// fits in the parent; up to 7 trailing zero bytes (a QuickTime terminator) are allowed.
 /// Returns `(fourcc, whole box bytes, body)`.
-fn strict_children<'a>(
-    body: &'a [u8],
-    parent: &str,
-) -> Result<Vec<([u8; 4], &'a [u8], &'a [u8])>, String> {
+fn strict_children<'a>(body: &'a [u8], parent: &str) -> Result<Vec<Child<'a>>, String> {
     let mut out = Vec::new();
     let mut pos = 0usize;
     while pos < body.len() {
@@ -269,7 +269,7 @@ fn put_box(out: &mut Vec<u8>, fourcc: &[u8; 4], body: &[u8]) -> Result<(), Strin
 
 /// The one child `fourcc` of a container (first if repeated), or an error naming what is missing.
 fn need<'a>(
-    kids: &[([u8; 4], &'a [u8], &'a [u8])],
+    kids: &[Child<'a>],
     fourcc: &[u8; 4],
     parent: &str,
 ) -> Result<(&'a [u8], &'a [u8]), String> {
@@ -308,9 +308,13 @@ pub(crate) fn minimal_mp4(moov_body: &[u8], track_id: u32) -> Result<Vec<u8>, St
     let (_, stsd) = need(&stbl_kids, b"stsd", "stbl")?;
     let entries = strict_children(stsd.get(8..).unwrap_or_default(), "stsd")?;
     let (fourcc, _, entry) = entries.first().ok_or("'stsd' has no sample entry")?;
-    let fixed = entry
-        .get(..78)
-        .ok_or_else(|| format!("'{}' sample entry is {} bytes, too short", fourcc_str(fourcc), entry.len()))?;
+    let fixed = entry.get(..78).ok_or_else(|| {
+        format!(
+            "'{}' sample entry is {} bytes, too short",
+            fourcc_str(fourcc),
+            entry.len()
+        )
+    })?;
     let (avcc, _) = need(&strict_children(&entry[78..], "avc1")?, b"avcC", "avc1")?;
     let mut avc1 = fixed.to_vec();
     avc1.extend_from_slice(avcc);
@@ -320,7 +324,11 @@ pub(crate) fn minimal_mp4(moov_body: &[u8], track_id: u32) -> Result<Vec<u8>, St
     let mut stbl_body = Vec::new();
     put_box(&mut stbl_body, b"stsd", &stsd_body)?;
     for (f, whole, _) in &stbl_kids {
-        if [b"stts", b"ctts", b"stss", b"stsc", b"stsz", b"stco", b"co64"].contains(&f) {
+        if [
+            b"stts", b"ctts", b"stss", b"stsc", b"stsz", b"stco", b"co64",
+        ]
+        .contains(&f)
+        {
             stbl_body.extend_from_slice(whole);
         }
     }

@@ -183,12 +183,11 @@ impl<R: Read + Seek> Mp4Demuxer<R> {
         // sample entries it does not know, and "cannot parse" is not what a user needs to hear.
         let track_id = check_codecs(&summaries, &path)?;
 
-        let minimal = boxes::minimal_mp4(&moov_body, track_id).map_err(|detail| {
-            VideoError::Corrupt {
+        let minimal =
+            boxes::minimal_mp4(&moov_body, track_id).map_err(|detail| VideoError::Corrupt {
                 path: path.clone(),
                 detail: format!("in the 'moov' index: {detail}"),
-            }
-        })?;
+            })?;
         let minimal_len = minimal.len() as u64;
         let parsed = mp4::Mp4Reader::read_header(std::io::Cursor::new(minimal), minimal_len)
             .map_err(|e| map_mp4_error(e, &path))?;
