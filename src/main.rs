@@ -21,6 +21,8 @@ enum Command {
     EvalVos(showtell::eval::cli::EvalVosArgs),
     /// Pretrained models: fetch, check, bundle for an offline robot, list.
     Models(showtell::models::cli::ModelsArgs),
+    /// Inspect an MP4/MOV or frame folder, or extract its frames.
+    Video(showtell::video::cli::VideoArgs),
 }
 
 fn main() -> Result<()> {
@@ -38,5 +40,6 @@ fn main() -> Result<()> {
         Command::Eval(a) => showtell::eval::cli::run_eval(a),
         Command::EvalVos(a) => showtell::eval::cli::run_eval_vos(a),
         Command::Models(a) => showtell::models::cli::run(a),
+        Command::Video(a) => showtell::video::cli::run(a),
     }
 }
