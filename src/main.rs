@@ -23,6 +23,9 @@ enum Command {
     Models(showtell::models::cli::ModelsArgs),
     /// Inspect an MP4/MOV or frame folder, or extract its frames.
     Video(showtell::video::cli::VideoArgs),
+    /// Salient-objects dataset creation, step by step.
+    #[command(subcommand)]
+    Sodc(showtell::sodc::track::cli::SodcCommand),
 }
 
 fn main() -> Result<()> {
@@ -41,5 +44,6 @@ fn main() -> Result<()> {
         Command::EvalVos(a) => showtell::eval::cli::run_eval_vos(a),
         Command::Models(a) => showtell::models::cli::run(a),
         Command::Video(a) => showtell::video::cli::run(a),
+        Command::Sodc(c) => showtell::sodc::track::cli::run(c),
     }
 }

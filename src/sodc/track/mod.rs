@@ -4,6 +4,19 @@
 //! absent from `points`. Masks stay in COCO's compressed RLE string form in memory: a real video
 //! yields tens of thousands of track masks, and clustering needs only their boxes; masks are
 //! decoded just for the final per-frame vote.
+//!
+//! The tracker itself ([`run`]): per-frame descriptors ([`features`]) computed once, a shared
+//! sparse affinity per frame ([`affinity`]), label propagation for every seed in one forward and
+//! one backward pass ([`propagate`]), re-acquisition after loss ([`appearance`]).
+
+pub mod affinity;
+pub mod appearance;
+pub mod cli;
+pub mod features;
+pub mod labels;
+pub mod propagate;
+pub mod run;
+pub mod vos;
 
 use std::path::Path;
 

@@ -1,0 +1,325 @@
+//! Sparse space-time affinity: from each cell of a target frame to its most similar cells in a
+//! few memory frames, searched in a local window (the label-propagation step of CRW / DINO video
+//! propagation). Computed once per frame and shared by every track; propagating one track's
+//! labels is then a sparse mat-vec with `k` terms per cell.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::features::FrameFeatures;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AffinityParams {
+    /// Search window half-size in cells (a cell is 8 analysis pixels).
+    pub radius: usize,
+    /// Memory cells kept per target cell.
+    pub top_k: usize,
+    /// Softmax temperature on cosine similarity.
+    pub temperature: f32,
+}
+
+impl Default for AffinityParams {
+    fn default() -> Self {
+        Self {
+            radius: 8,
+            top_k: 10,
+            temperature: 0.05,
+        }
+    }
+}
+
+/// Row-stochastic sparse transition from target cells to memory cells.
+#[derive(Clone, Debug)]
+pub struct Affinity {
+    pub cells: usize,
+    pub k: usize,
+    /// Memory frames, in the order of the slots that `src` refers to.
+    pub slots: usize,
+    /// `slot * cells + cell` of each kept neighbour, `k` per target cell, most similar first;
+    /// `u32::MAX` where fewer than `k` candidates existed.
+    pub src: Vec<u32>,
+    /// Cosine similarity of each kept neighbour.
+    pub sim: Vec<f32>,
+    /// Softmax weight of each kept neighbour (each row sums to 1).
+    pub weight: Vec<f32>,
+}
+
+pub const NONE: u32 = u32::MAX;
+
+impl Affinity {
+    /// Top-`k` neighbours of every cell of `target` among the cells of `memory` within
+    /// `radius` cells (same grid position ± radius), with softmax weights.
+    pub fn local(target: &FrameFeatures, memory: &[&FrameFeatures], p: &AffinityParams) -> Self {
+        let (gw, gh, dim) = (target.gw, target.gh, target.dim);
+        let n = gw * gh;
+        let k = p.top_k.max(1);
+        let mut src = vec![NONE; n * k];
+        let mut sim = vec![f32::NEG_INFINITY; n * k];
+        let r = p.radius as isize;
+        let win = 2 * p.radius + 1;
+        src.par_chunks_mut(gw * k)
+            .zip(sim.par_chunks_mut(gw * k))
+            .enumerate()
+            .for_each_init(
+                || vec![0f32; win * gw],
+                |acc, (y, (src_row, sim_row))| {
+                    for (slot, m) in memory.iter().enumerate() {
+                        debug_assert!(m.gw == gw && m.gh == gh && m.dim == dim);
+                        for dy in -r..=r {
+                            let yy = y as isize + dy;
+                            if yy < 0 || yy >= gh as isize {
+                                continue;
+                            }
+                            let yy = yy as usize;
+                            correlate_rows(target, m, y, yy, r, acc);
+                            for (di, dx) in (-r..=r).enumerate() {
+                                let (x0, x1) = valid_range(gw, dx);
+                                let a = &acc[di * gw..(di + 1) * gw];
+                                for x in x0..x1 {
+                                    let s = a[x];
+                                    let row = &mut sim_row[x * k..(x + 1) * k];
+                                    if s > row[k - 1] {
+                                        let cell = yy * gw + (x as isize + dx) as usize;
+                                        insert(
+                                            row,
+                                            &mut src_row[x * k..(x + 1) * k],
+                                            s,
+                                            (slot * n + cell) as u32,
+                                        );
+                                    }
+                                }
+                            }
+                        }
+                    }
+                },
+            );
+        let weight = softmax_rows(&sim, k, p.temperature);
+        Self {
+            cells: n,
+            k,
+            slots: memory.len(),
+            src,
+            sim,
+            weight,
+        }
+    }
+
+    /// Labels of the target frame from the labels of the memory frames (`None` for a memory
+    /// frame this track has no labels in: its neighbours are left out and the rest renormalised).
+    pub fn propagate(&self, labels: &[Option<&[f32]>]) -> Vec<f32> {
+        debug_assert_eq!(labels.len(), self.slots);
+        let n = self.cells;
+        let k = self.k;
+        let all = labels.iter().all(Option::is_some);
+        let mut out = vec![0f32; n];
+        for (i, o) in out.iter_mut().enumerate() {
+            let (mut acc, mut wsum) = (0f32, 0f32);
+            for j in i * k..(i + 1) * k {
+                let s = self.src[j];
+                if s == NONE {
+                    break;
+                }
+                let (slot, cell) = (s as usize / n, s as usize % n);
+                if let Some(l) = labels[slot] {
+                    acc += self.weight[j] * l[cell];
+                    wsum += self.weight[j];
+                }
+            }
+            *o = if all {
+                acc
+            } else if wsum > 1e-6 {
+                acc / wsum
+            } else {
+                0.0
+            };
+        }
+        out
+    }
+
+    /// Best similarity of each target cell to any memory cell (how well it is explained).
+    pub fn best_similarity(&self) -> impl Iterator<Item = f32> + '_ {
+        self.sim.chunks_exact(self.k).map(|r| r[0])
+    }
+}
+
+/// `x` range where `x + dx` stays inside a row of `w` cells.
+fn valid_range(w: usize, dx: isize) -> (usize, usize) {
+    let x0 = (-dx).max(0) as usize;
+    let x1 = (w as isize - dx.max(0)).max(x0 as isize) as usize;
+    (x0, x1)
+}
+
+/// `acc[(dx + r) * w + x] = <target(y, x), memory(yy, x + dx)>` for every `dx` in `-r..=r`.
+///
+/// Channel-major planes make each channel's contribution a row-times-shifted-row product that
+/// the compiler vectorises; the accumulator (window × row) stays in L1.
+fn correlate_rows(
+    target: &FrameFeatures,
+    memory: &FrameFeatures,
+    y: usize,
+    yy: usize,
+    r: isize,
+    acc: &mut [f32],
+) {
+    let w = target.gw;
+    acc.iter_mut().for_each(|v| *v = 0.0);
+    for c in 0..target.dim {
+        let t = &target.plane(c)[y * w..(y + 1) * w];
+        let m = &memory.plane(c)[yy * w..(yy + 1) * w];
+        for (di, dx) in (-r..=r).enumerate() {
+            let (x0, x1) = valid_range(w, dx);
+            if x0 >= x1 {
+                continue;
+            }
+            let a = &mut acc[di * w + x0..di * w + x1];
+            let t = &t[x0..x1];
+            let m = &m[(x0 as isize + dx) as usize..(x1 as isize + dx) as usize];
+            for ((a, t), m) in a.iter_mut().zip(t).zip(m) {
+                *a += t * m;
+            }
+        }
+    }
+}
+
+/// Insert `(s, id)` into a row kept sorted by descending `s` (its last entry drops out).
+#[inline]
+fn insert(sims: &mut [f32], ids: &mut [u32], s: f32, id: u32) {
+    let mut i = sims.len() - 1;
+    while i > 0 && sims[i - 1] < s {
+        sims[i] = sims[i - 1];
+        ids[i] = ids[i - 1];
+        i -= 1;
+    }
+    sims[i] = s;
+    ids[i] = id;
+}
+
+/// Softmax over each row of `k` similarities at temperature `t` (−∞ entries get weight 0).
+pub fn softmax_rows(sim: &[f32], k: usize, t: f32) -> Vec<f32> {
+    let t = t.max(1e-4);
+    let mut w = vec![0f32; sim.len()];
+    for (row, out) in sim.chunks_exact(k).zip(w.chunks_exact_mut(k)) {
+        let m = row[0];
+        if !m.is_finite() {
+            continue;
+        }
+        let mut z = 0f32;
+        for (s, o) in row.iter().zip(out.iter_mut()) {
+            if s.is_finite() {
+                *o = ((s - m) / t).exp();
+                z += *o;
+            }
+        }
+        out.iter_mut().for_each(|o| *o /= z);
+    }
+    w
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Random unit vectors on a grid, deterministic.
+    fn random_features(gw: usize, gh: usize, dim: usize, seed: u64) -> FrameFeatures {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let n = gw * gh;
+        let mut data: Vec<f32> = (0..n * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        for i in 0..n {
+            let norm: f32 = (0..dim).map(|c| data[c * n + i].powi(2)).sum::<f32>().sqrt();
+            for c in 0..dim {
+                data[c * n + i] /= norm;
+            }
+        }
+        FrameFeatures {
+            gw,
+            gh,
+            dim,
+            data,
+            analysis_size: (gw as u32 * 8, gh as u32 * 8),
+        }
+    }
+
+    /// The frame shifted by (dx, dy) cells, wrapping around.
+    fn shifted(f: &FrameFeatures, dx: usize, dy: usize) -> FrameFeatures {
+        let mut g = f.clone();
+        let n = f.cells();
+        for c in 0..f.dim {
+            for y in 0..f.gh {
+                for x in 0..f.gw {
+                    let (sx, sy) = ((x + f.gw - dx) % f.gw, (y + f.gh - dy) % f.gh);
+                    g.data[c * n + y * f.gw + x] = f.data[c * n + sy * f.gw + sx];
+                }
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn matches_brute_force_top_k() {
+        let a = random_features(11, 7, 6, 1);
+        let b = random_features(11, 7, 6, 2);
+        let c = random_features(11, 7, 6, 3);
+        let p = AffinityParams {
+            radius: 2,
+            top_k: 4,
+            temperature: 0.1,
+        };
+        let aff = Affinity::local(&a, &[&b, &c], &p);
+        let n = a.cells();
+        for y in 0..a.gh {
+            for x in 0..a.gw {
+                let i = y * a.gw + x;
+                let va = a.vector(i);
+                let mut cand: Vec<(f32, u32)> = Vec::new();
+                for (slot, m) in [&b, &c].iter().enumerate() {
+                    for yy in y.saturating_sub(2)..(y + 3).min(a.gh) {
+                        for xx in x.saturating_sub(2)..(x + 3).min(a.gw) {
+                            let j = yy * a.gw + xx;
+                            let s: f32 = va.iter().zip(m.vector(j)).map(|(p, q)| p * q).sum();
+                            cand.push((s, (slot * n + j) as u32));
+                        }
+                    }
+                }
+                cand.sort_by(|p, q| q.0.total_cmp(&p.0));
+                for r in 0..4 {
+                    let got = aff.sim[i * 4 + r];
+                    assert!((got - cand[r].0).abs() < 1e-5, "cell {i} rank {r}");
+                    assert_eq!(aff.src[i * 4 + r], cand[r].1, "cell {i} rank {r}");
+                }
+                let ws: f32 = aff.weight[i * 4..i * 4 + 4].iter().sum();
+                assert!((ws - 1.0).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn propagation_follows_a_shift() {
+        let a = random_features(20, 12, 16, 7);
+        let b = shifted(&a, 2, 1);
+        // A label blob in frame a moves with the content to frame b.
+        let mut la = vec![0f32; a.cells()];
+        for y in 3..6 {
+            for x in 4..8 {
+                la[y * a.gw + x] = 1.0;
+            }
+        }
+        let aff = Affinity::local(&b, &[&a], &AffinityParams::default());
+        let lb = aff.propagate(&[Some(&la)]);
+        for y in 0..a.gh {
+            for x in 0..a.gw {
+                let want = if (4..7).contains(&y) && (6..10).contains(&x) {
+                    1.0
+                } else {
+                    0.0
+                };
+                assert!((lb[y * a.gw + x] - want).abs() < 0.05, "({x}, {y})");
+            }
+        }
+        // A memory frame without labels is left out, the rest renormalised.
+        let aff2 = Affinity::local(&b, &[&a, &b], &AffinityParams::default());
+        let lb2 = aff2.propagate(&[Some(&la), None]);
+        assert!(lb2[4 * a.gw + 7] > 0.95);
+    }
+}

@@ -1,0 +1,342 @@
+//! One pass over the video (forwards or backwards) carrying every seed's labels along.
+//!
+//! Per frame the shared [`Affinity`] to the memory (the most recent frames plus a few seed frames
+//! as anchors) is computed once; each track then costs one sparse mat-vec, a threshold and the
+//! mask encoding. A track whose mask collapses is *lost* (nothing is reported) until its seed
+//! object is found again by matching the seed frame's object and background descriptors.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Result, ensure};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::TrackPoint;
+use super::affinity::{Affinity, AffinityParams};
+use super::appearance::Appearance;
+use super::features::FrameFeatures;
+use super::labels::Grid;
+use crate::primitives::Mask;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PropagationParams {
+    pub affinity: AffinityParams,
+    /// Recent frames in memory.
+    pub recent: usize,
+    /// Distinct seed frames kept in memory as drift anchors (their tracks see the exact seed
+    /// labels there); the most recent ones win when there are more.
+    pub max_anchors: usize,
+    /// Soft label above which a pixel belongs to the object.
+    pub threshold: f32,
+    /// Lost when the mask area falls below this share of its running size.
+    pub lost_area: f32,
+    /// Look for a lost object again every this many frames (0: never).
+    pub reacquire_every: usize,
+    /// Re-acquisition accepts a region whose size is within this factor of the seed's.
+    pub reacquire_size_factor: f32,
+    /// Memory labels are sharpened towards 0/1 by this power on the odds (1: kept soft).
+    pub sharpen: f32,
+}
+
+impl Default for PropagationParams {
+    fn default() -> Self {
+        Self {
+            affinity: AffinityParams::default(),
+            recent: 3,
+            max_anchors: 2,
+            threshold: 0.5,
+            lost_area: 0.15,
+            reacquire_every: 3,
+            reacquire_size_factor: 3.0,
+            sharpen: 1.0,
+        }
+    }
+}
+
+/// A seed handed to a pass: its mask at the output size on frame `frame`.
+#[derive(Clone, Debug)]
+pub struct PassSeed {
+    pub frame: u32,
+    pub mask: Mask,
+    pub score: f32,
+}
+
+/// Where the time of a pass went (milliseconds, summed over frames / track-frames).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct PassTimings {
+    pub frames: usize,
+    pub track_frames: usize,
+    pub features_ms: f64,
+    pub affinity_ms: f64,
+    pub propagate_ms: f64,
+    pub output_ms: f64,
+    pub reacquire_ms: f64,
+    pub reacquisitions: usize,
+}
+
+impl PassTimings {
+    pub fn add(&mut self, o: &PassTimings) {
+        self.frames += o.frames;
+        self.track_frames += o.track_frames;
+        self.features_ms += o.features_ms;
+        self.affinity_ms += o.affinity_ms;
+        self.propagate_ms += o.propagate_ms;
+        self.output_ms += o.output_ms;
+        self.reacquire_ms += o.reacquire_ms;
+        self.reacquisitions += o.reacquisitions;
+    }
+}
+
+struct Active {
+    seed: usize,
+    seed_frame: u32,
+    seed_labels: Arc<Vec<f32>>,
+    /// Labels of the most recent frames, newest last.
+    history: VecDeque<(u32, Arc<Vec<f32>>)>,
+    /// Running mask size in cells.
+    ref_area: f32,
+    seed_area: f32,
+    lost_for: usize,
+    appearance: Option<Appearance>,
+    points: Vec<TrackPoint>,
+}
+
+/// Track every seed through `order` (frame numbers in pass order, e.g. descending for a backward
+/// pass); a seed starts at its own frame and runs to the end of `order`. `features(frame)` gives
+/// the descriptors of a frame (cached by the caller). Returns one point list per seed, in frame
+/// order, starting with the seed mask itself.
+pub fn run_pass(
+    order: &[u32],
+    seeds: &[PassSeed],
+    features: &(dyn Fn(u32) -> Result<Arc<FrameFeatures>> + Sync),
+    out_size: (u32, u32),
+    p: &PropagationParams,
+    on_frame: &(dyn Fn() + Sync),
+) -> Result<(Vec<Vec<TrackPoint>>, PassTimings)> {
+    let mut t = PassTimings::default();
+    let pos: std::collections::HashMap<u32, usize> =
+        order.iter().enumerate().map(|(i, &f)| (f, i)).collect();
+    let mut starts: Vec<Vec<usize>> = vec![Vec::new(); order.len()];
+    for (i, s) in seeds.iter().enumerate() {
+        let Some(&k) = pos.get(&s.frame) else {
+            anyhow::bail!("seed {i}: frame {} is not in this pass", s.frame);
+        };
+        ensure!(
+            s.mask.width() == out_size.0 && s.mask.height() == out_size.1,
+            "seed {i}: mask is {}x{}, the video {}x{}",
+            s.mask.width(),
+            s.mask.height(),
+            out_size.0,
+            out_size.1
+        );
+        starts[k].push(i);
+    }
+    let mut active: Vec<Active> = Vec::new();
+    let mut done: Vec<Option<Vec<TrackPoint>>> = vec![None; seeds.len()];
+    let mut recent: VecDeque<(u32, Arc<FrameFeatures>)> = VecDeque::new();
+    let mut anchors: VecDeque<(u32, Arc<FrameFeatures>)> = VecDeque::new();
+    let mut grid: Option<Grid> = None;
+
+    for (k, &frame) in order.iter().enumerate() {
+        if active.is_empty() && starts[k].is_empty() {
+            // Nothing to carry yet: skip the frame (no features needed).
+            recent.clear();
+            on_frame();
+            continue;
+        }
+        let s0 = Instant::now();
+        let f = features(frame)?;
+        t.features_ms += ms(s0);
+        let g = *grid.get_or_insert_with(|| Grid::new(f.gw, f.gh, f.analysis_size, out_size));
+        ensure!(
+            f.gw == g.gw && f.gh == g.gh,
+            "frame {frame}: descriptor grid {}x{} differs from {}x{}",
+            f.gw,
+            f.gh,
+            g.gw,
+            g.gh
+        );
+        t.frames += 1;
+
+        if !active.is_empty() {
+            // Memory: anchors not already among the recent frames, then the recent frames.
+            let mut mem: Vec<(u32, &FrameFeatures)> = anchors
+                .iter()
+                .filter(|(a, _)| !recent.iter().any(|(r, _)| r == a))
+                .map(|(a, x)| (*a, x.as_ref()))
+                .collect();
+            mem.extend(recent.iter().map(|(r, x)| (*r, x.as_ref())));
+            let frames: Vec<u32> = mem.iter().map(|(a, _)| *a).collect();
+            let maps: Vec<&FrameFeatures> = mem.iter().map(|(_, x)| *x).collect();
+            let s1 = Instant::now();
+            let aff = Affinity::local(&f, &maps, &p.affinity);
+            t.affinity_ms += ms(s1);
+            let step: Vec<StepTiming> = active
+                .par_iter_mut()
+                .map(|a| a.step(frame, &f, &aff, &frames, &g, p))
+                .collect::<Result<_>>()?;
+            for s in step {
+                t.track_frames += 1;
+                t.propagate_ms += s.propagate_ms;
+                t.output_ms += s.output_ms;
+                t.reacquire_ms += s.reacquire_ms;
+                t.reacquisitions += s.reacquired as usize;
+            }
+        }
+
+        for &i in &starts[k] {
+            let s = &seeds[i];
+            let labels = Arc::new(g.labels_from_mask(&s.mask));
+            let area = labels.iter().filter(|&&v| v > p.threshold).count() as f32;
+            let appearance = (p.reacquire_every > 0)
+                .then(|| Appearance::from_seed(&f, &labels))
+                .flatten();
+            let mut points = Vec::new();
+            if let Some(pt) = TrackPoint::from_mask(frame, &s.mask, s.score) {
+                points.push(pt);
+            }
+            active.push(Active {
+                seed: i,
+                seed_frame: frame,
+                seed_labels: labels.clone(),
+                history: VecDeque::from([(frame, labels)]),
+                ref_area: area.max(1.0),
+                seed_area: area.max(1.0),
+                lost_for: 0,
+                appearance,
+                points,
+            });
+        }
+        if !starts[k].is_empty() && !anchors.iter().any(|(a, _)| *a == frame) {
+            anchors.push_back((frame, f.clone()));
+            while anchors.len() > p.max_anchors {
+                anchors.pop_front();
+            }
+        }
+        recent.push_back((frame, f));
+        while recent.len() > p.recent.max(1) {
+            recent.pop_front();
+        }
+        for a in &mut active {
+            while a.history.len() > p.recent.max(1) {
+                a.history.pop_front();
+            }
+        }
+        on_frame();
+    }
+    for a in active {
+        let mut pts = a.points;
+        pts.sort_by_key(|q| q.frame);
+        done[a.seed] = Some(pts);
+    }
+    let out = done
+        .into_iter()
+        .map(|d| d.unwrap_or_default())
+        .collect::<Vec<_>>();
+    Ok((out, t))
+}
+
+#[derive(Default)]
+struct StepTiming {
+    propagate_ms: f64,
+    output_ms: f64,
+    reacquire_ms: f64,
+    reacquired: bool,
+}
+
+impl Active {
+    fn step(
+        &mut self,
+        frame: u32,
+        f: &FrameFeatures,
+        aff: &Affinity,
+        mem_frames: &[u32],
+        g: &Grid,
+        p: &PropagationParams,
+    ) -> Result<StepTiming> {
+        let mut st = StepTiming::default();
+        let s0 = Instant::now();
+        let slot_labels: Vec<Option<&[f32]>> = mem_frames
+            .iter()
+            .map(|&m| {
+                if m == self.seed_frame {
+                    Some(self.seed_labels.as_slice())
+                } else {
+                    self.history
+                        .iter()
+                        .find(|(h, _)| *h == m)
+                        .map(|(_, l)| l.as_slice())
+                }
+            })
+            .collect();
+        let mut labels = aff.propagate(&slot_labels);
+        let area = labels.iter().filter(|&&v| v > p.threshold).count() as f32;
+        st.propagate_ms = ms(s0);
+
+        // A lost track may come back through its seed frame in memory (same place, same look).
+        let mut found = if self.lost_for == 0 {
+            area >= 1.0 && area >= p.lost_area * self.ref_area
+        } else {
+            area >= 1.0
+                && area >= p.lost_area * self.seed_area
+                && area <= p.reacquire_size_factor * self.seed_area
+        };
+        if !found {
+            self.lost_for += 1;
+            labels.iter_mut().for_each(|v| *v = 0.0);
+            if p.reacquire_every > 0
+                && (self.lost_for - 1) % p.reacquire_every == 0
+                && let Some(app) = &self.appearance
+            {
+                let s1 = Instant::now();
+                let lo = self.seed_area / p.reacquire_size_factor;
+                let hi = self.seed_area * p.reacquire_size_factor;
+                if let Some(l) = app.find(f, lo, hi) {
+                    labels = l;
+                    found = true;
+                    st.reacquired = true;
+                }
+                st.reacquire_ms = ms(s1);
+            }
+        }
+        if found {
+            let s2 = Instant::now();
+            let area = labels.iter().filter(|&&v| v > p.threshold).count() as f32;
+            let mask = g.mask_from_labels(&labels, p.threshold);
+            let (sum, n) = labels
+                .iter()
+                .filter(|&&v| v > p.threshold)
+                .fold((0f32, 0usize), |(s, n), &v| (s + v, n + 1));
+            let confidence = if n == 0 { 0.0 } else { sum / n as f32 };
+            if let Some(pt) = TrackPoint::from_mask(frame, &mask, confidence) {
+                self.points.push(pt);
+                self.lost_for = 0;
+                self.ref_area = 0.8 * self.ref_area + 0.2 * area.max(1.0);
+            } else {
+                self.lost_for = self.lost_for.max(1);
+            }
+            st.output_ms = ms(s2);
+        }
+        if p.sharpen != 1.0 {
+            sharpen(&mut labels, p.sharpen);
+        }
+        self.history.push_back((frame, Arc::new(labels)));
+        Ok(st)
+    }
+}
+
+/// Push probabilities towards 0/1: odds raised to the power `g`.
+fn sharpen(labels: &mut [f32], g: f32) {
+    for v in labels {
+        let a = v.clamp(0.0, 1.0).powf(g);
+        let b = (1.0 - v.clamp(0.0, 1.0)).powf(g);
+        *v = if a + b > 0.0 { a / (a + b) } else { 0.0 };
+    }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}

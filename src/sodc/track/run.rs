@@ -1,0 +1,208 @@
+//! The tracker end to end: descriptors for every frame once, then one forward and one backward
+//! pass carrying all seeds at the same time.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result, ensure};
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+use super::features::{FeatureConfig, FeatureExtractor, FeatureStore, FrameFeatures};
+use super::propagate::{PassSeed, PassTimings, PropagationParams, run_pass};
+use super::{Direction, SeedRef, Track, TrackPoint, TrackSet, VideoRef};
+use crate::primitives::Mask;
+use crate::sodc::seed::SeedSet;
+
+/// Name and version written into every track set this tracker makes.
+pub const PRODUCER: &str = concat!(
+    "showtell ",
+    env!("CARGO_PKG_VERSION"),
+    " track: label propagation on EfficientNet-Lite0 c3+c4 (v1)"
+);
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrackerConfig {
+    pub features: FeatureConfig,
+    pub propagation: PropagationParams,
+}
+
+/// Where the time went (milliseconds).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Timings {
+    pub frames: usize,
+    /// Frames whose descriptors came from the disk cache.
+    pub cached_frames: usize,
+    pub decode_ms: f64,
+    pub backbone_ms: f64,
+    pub forward: PassTimings,
+    pub backward: PassTimings,
+    pub total_ms: f64,
+}
+
+impl Timings {
+    /// One line per stage, per frame and per track-frame.
+    pub fn summary(&self) -> String {
+        let per = |v: f64, n: usize| if n == 0 { 0.0 } else { v / n as f64 };
+        let mut all = self.forward.clone();
+        all.add(&self.backward);
+        let computed = self.frames - self.cached_frames;
+        format!(
+            "{} frames ({} from the feature cache): decode {:.1} ms/frame, backbone {:.1} ms/frame computed; \
+             {} pass-frames: affinity {:.1} ms, feature load {:.1} ms; {} track-frames: propagation {:.3} ms, \
+             mask+RLE {:.3} ms, re-acquisition {:.3} ms ({} re-acquired); total {:.1} s",
+            self.frames,
+            self.cached_frames,
+            per(self.decode_ms, self.frames),
+            per(self.backbone_ms, computed),
+            all.frames,
+            per(all.affinity_ms, all.frames),
+            per(all.features_ms, all.frames),
+            all.track_frames,
+            per(all.propagate_ms, all.track_frames),
+            per(all.output_ms, all.track_frames),
+            per(all.reacquire_ms, all.track_frames),
+            all.reacquisitions,
+            self.total_ms / 1e3
+        )
+    }
+}
+
+/// Phase 1: descriptors of every frame into `store` (frames already there are not recomputed).
+/// `frames` yields `(frame number, image)` in order.
+pub fn compute_features(
+    frames: impl Iterator<Item = Result<(u32, RgbImage)>>,
+    extractor: &FeatureExtractor,
+    store: &FeatureStore,
+    timings: &mut Timings,
+    on_frame: &dyn Fn(),
+) -> Result<u32> {
+    let mut n = 0u32;
+    let mut t = Instant::now();
+    for item in frames {
+        let (frame, img) = item?;
+        timings.decode_ms += ms(t);
+        ensure!(
+            frame == n,
+            "frames out of order: got {frame}, expected {n}"
+        );
+        if store.get(frame)?.is_some() {
+            timings.cached_frames += 1;
+        } else {
+            let s = Instant::now();
+            let f = extractor
+                .extract(&img)
+                .with_context(|| format!("descriptors of frame {frame}"))?;
+            timings.backbone_ms += ms(s);
+            store.put(frame, &f)?;
+        }
+        n += 1;
+        timings.frames += 1;
+        on_frame();
+        t = Instant::now();
+    }
+    ensure!(n > 0, "the video has no frames");
+    Ok(n)
+}
+
+/// Phase 2: both passes. `seeds[i]` becomes tracks `2i` (forward) and `2i + 1` (backward).
+pub fn track_all(
+    seeds: &[(SeedRef, PassSeed)],
+    num_frames: u32,
+    store: &FeatureStore,
+    out_size: (u32, u32),
+    p: &PropagationParams,
+    timings: &mut Timings,
+    on_frame: &(dyn Fn() + Sync),
+) -> Result<Vec<Track>> {
+    let pass_seeds: Vec<PassSeed> = seeds.iter().map(|(_, s)| s.clone()).collect();
+    let get = |f: u32| -> Result<Arc<FrameFeatures>> { store.load(f) };
+    let forward: Vec<u32> = (0..num_frames).collect();
+    let backward: Vec<u32> = (0..num_frames).rev().collect();
+    let (fw, tf) = run_pass(&forward, &pass_seeds, &get, out_size, p, on_frame)?;
+    timings.forward = tf;
+    let (bw, tb) = run_pass(&backward, &pass_seeds, &get, out_size, p, on_frame)?;
+    timings.backward = tb;
+    let mut tracks = Vec::with_capacity(2 * seeds.len());
+    for (i, ((sref, _), (f, b))) in seeds.iter().zip(fw.into_iter().zip(bw)).enumerate() {
+        for (dir, points) in [(Direction::Forward, f), (Direction::Backward, b)] {
+            tracks.push(Track {
+                id: (2 * i + (dir == Direction::Backward) as usize) as u32,
+                seed: sref.clone(),
+                direction: dir,
+                points,
+            });
+        }
+    }
+    Ok(tracks)
+}
+
+/// The pass seeds of a seed set: masks decoded (a seed with only a box is its filled box).
+pub fn pass_seeds(set: &SeedSet) -> Result<Vec<(SeedRef, PassSeed)>> {
+    let (w, h) = (set.video.width, set.video.height);
+    set.seeds
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let mask = match &s.mask {
+                Some(m) => Mask::from_coco(m).with_context(|| format!("seeds[{i}]: mask"))?,
+                None => Mask::from_box(w, h, &s.bbox),
+            };
+            Ok((
+                SeedRef {
+                    frame: s.frame,
+                    index: i as u32,
+                    hand: s.hand,
+                    score: s.score,
+                },
+                PassSeed {
+                    frame: s.frame,
+                    mask,
+                    score: s.score,
+                },
+            ))
+        })
+        .collect()
+}
+
+/// Assemble the track set (video record from the seeds, hands carried through).
+pub fn track_set(seeds: &SeedSet, video: VideoRef, tracks: Vec<Track>) -> Result<TrackSet> {
+    let mut set = TrackSet::new(video, PRODUCER, tracks);
+    set.hands = seeds.hands.clone();
+    set.validate()?;
+    Ok(set)
+}
+
+/// SHA-256 of a video file, or for a frame folder of the text `"<name> <sha256>\n"` per frame
+/// (the convention of `synth`'s ground truth).
+pub fn video_sha256(path: &Path) -> Result<String> {
+    if path.is_dir() {
+        let src = crate::video::FolderSource::open(path, &crate::video::SourceOptions::default())?;
+        let mut text = String::new();
+        for f in src.files() {
+            let name = f
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            text.push_str(&format!("{name} {}\n", crate::util::sha256_file(f)?));
+        }
+        Ok(crate::util::sha256_bytes(text.as_bytes()))
+    } else {
+        crate::util::sha256_file(path)
+    }
+}
+
+/// Points of a single forward track as per-frame masks (`None` where lost).
+pub fn masks_of(points: &[TrackPoint], num_frames: u32, size: (u32, u32)) -> Result<Vec<Mask>> {
+    let mut out = vec![Mask::new(size.0, size.1); num_frames as usize];
+    for p in points {
+        out[p.frame as usize] = p.decode_mask(size.0, size.1)?;
+    }
+    Ok(out)
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
