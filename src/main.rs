@@ -21,6 +21,8 @@ enum Command {
     EvalVos(showtell::eval::cli::EvalVosArgs),
     /// Pretrained models: fetch, check, bundle for an offline robot, list.
     Models(showtell::models::cli::ModelsArgs),
+    /// Salient Objects Dataset Creation, stage by stage.
+    Sodc(showtell::sodc::cli::SodcArgs),
     /// Inspect an MP4/MOV or frame folder, or extract its frames.
     Video(showtell::video::cli::VideoArgs),
 }
@@ -41,5 +43,6 @@ fn main() -> Result<()> {
         Command::EvalVos(a) => showtell::eval::cli::run_eval_vos(a),
         Command::Models(a) => showtell::models::cli::run(a),
         Command::Video(a) => showtell::video::cli::run(a),
+        Command::Sodc(a) => showtell::sodc::cli::run(a),
     }
 }

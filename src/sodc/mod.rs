@@ -3,6 +3,7 @@
 //! seeds (step 1) → tracks (step 2) → [`cluster`] (step 3) → [`dataset`] (step 4).
 
 pub mod assemble;
+pub mod cli;
 pub mod cluster;
 pub mod dataset;
 pub mod dbscan;

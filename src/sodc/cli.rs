@@ -1,0 +1,329 @@
+//! `showtell sodc …`: each SODC stage runnable and inspectable alone.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+use super::assemble::{AssembleParams, assemble};
+use super::cluster::{ClusterParams, MinSamples, NoisePolicy, cluster};
+use super::dataset::{InputRef, WriteOptions, write_dataset};
+use super::metrics::{MetricParams, evaluate};
+use super::oracle::{OracleConfig, gt_boxes, oracle_seeds, oracle_tracks};
+use super::review::{ReviewOp, parse_drop_frames, parse_merge, parse_split, review};
+use super::track::TrackSet;
+use crate::util;
+
+#[derive(clap::Args, Debug)]
+pub struct SodcArgs {
+    #[command(subcommand)]
+    pub command: SodcCommand,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum SodcCommand {
+    /// Steps 3–4: cluster tracks into objects and write the labelled dataset.
+    Cluster(ClusterArgs),
+    /// Edit a dataset by hand: merge, split, drop objects or frames; rewrites it.
+    Review(ReviewArgs),
+    /// Oracle seeds and tracks from a synthetic video's ground truth (with simulated errors).
+    Oracle(OracleArgs),
+    /// Score a dataset against synthetic ground truth: box precision, recall, identity.
+    Eval(SodcEvalArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ClusterArgs {
+    /// Track set (`.json` or `.json.gz`) from `sodc track` or `sodc oracle`.
+    #[arg(long)]
+    pub tracks: PathBuf,
+    /// The video the tracks were made on: MP4 or a folder of frames.
+    #[arg(long)]
+    pub frames: PathBuf,
+    /// Dataset directory to write (replaced atomically).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write YOLO label files.
+    #[arg(long)]
+    pub yolo: bool,
+    /// Parameters as JSON (`{"cluster": {...}, "assemble": {...}}`); flags below override.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Step 3a eps on 1 − IoU.
+    #[arg(long)]
+    pub frame_eps: Option<f64>,
+    /// Step 3a min samples: `per-frame` (paper, default), `per-video`, or a number.
+    #[arg(long)]
+    pub min_samples: Option<String>,
+    /// Step 3c eps on 1 − Jaccard.
+    #[arg(long)]
+    pub track_eps: Option<f64>,
+    /// Step 3c min samples.
+    #[arg(long)]
+    pub track_min_samples: Option<usize>,
+    /// Cluster forward and backward tracks of a seed separately.
+    #[arg(long)]
+    pub split_directions: bool,
+    /// How step-3a noise boxes count in cluster tracks: `distinct` (default) or `ignore`.
+    #[arg(long)]
+    pub noise: Option<String>,
+    /// Drop groups smaller than this share of the largest.
+    #[arg(long)]
+    pub min_group_fraction: Option<f64>,
+    /// Mask vote threshold of step 4.
+    #[arg(long)]
+    pub vote_fraction: Option<f64>,
+    /// Share of an object's cluster tracks that must agree for it to appear in a frame.
+    #[arg(long)]
+    pub min_support: Option<f64>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ReviewArgs {
+    /// Dataset directory (from `sodc cluster`), rewritten in place atomically.
+    pub dataset: PathBuf,
+    /// Merge object B into A: `A,B`.
+    #[arg(long, value_parser = parse_merge)]
+    pub merge: Vec<ReviewOp>,
+    /// Split an object in time: `OBJECT@FRAME` (items from FRAME on become a new object).
+    #[arg(long, value_parser = parse_split)]
+    pub split: Vec<ReviewOp>,
+    /// Drop an object.
+    #[arg(long)]
+    pub drop: Vec<u32>,
+    /// Drop frames: `FIRST-LAST` (all objects) or `OBJECT:FIRST-LAST`.
+    #[arg(long, value_parser = parse_drop_frames)]
+    pub drop_frames: Vec<ReviewOp>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct OracleArgs {
+    /// `gt.json` of a `showtell synth` demonstration.
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// Track set to write (`.json` or `.json.gz`).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the oracle seeds.
+    #[arg(long)]
+    pub seeds_out: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SodcEvalArgs {
+    /// Dataset directory.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// `gt.json` of the synthetic demonstration the dataset was made from.
+    #[arg(long)]
+    pub gt: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(a: SodcArgs) -> Result<()> {
+    match a.command {
+        SodcCommand::Cluster(a) => run_cluster(a),
+        SodcCommand::Review(a) => run_review(a),
+        SodcCommand::Oracle(a) => run_oracle(a),
+        SodcCommand::Eval(a) => run_eval(a),
+    }
+}
+
+fn input_ref(path: &Path) -> Result<InputRef> {
+    let sha256 = if path.is_dir() {
+        // A frame folder: hash of the sorted names and contents' hashes.
+        let mut names: Vec<PathBuf> = std::fs::read_dir(path)
+            .with_context(|| format!("reading {}", path.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_file())
+            .collect();
+        names.sort();
+        let mut text = String::new();
+        for n in names {
+            text.push_str(&format!(
+                "{} {}\n",
+                n.file_name().unwrap_or_default().to_string_lossy(),
+                util::sha256_file(&n)?
+            ));
+        }
+        util::sha256_bytes(text.as_bytes())
+    } else {
+        util::sha256_file(path)?
+    };
+    Ok(InputRef {
+        path: path.display().to_string(),
+        sha256,
+    })
+}
+
+#[derive(serde::Deserialize, Default)]
+#[serde(default)]
+struct ParamsFile {
+    cluster: ClusterParams,
+    assemble: AssembleParams,
+}
+
+fn run_cluster(a: ClusterArgs) -> Result<()> {
+    let set = TrackSet::load(&a.tracks)?;
+    let file: ParamsFile = match &a.params {
+        Some(p) => util::read_json(p)?,
+        None => ParamsFile::default(),
+    };
+    let mut cp = file.cluster;
+    let mut ap = file.assemble;
+    if let Some(v) = a.frame_eps {
+        cp.frame_eps = v;
+    }
+    if let Some(s) = &a.min_samples {
+        cp.min_samples = match s.as_str() {
+            "per-frame" => MinSamples::PaperPerFrame,
+            "per-video" => MinSamples::PaperPerVideo,
+            n => MinSamples::Fixed(n.parse().with_context(|| {
+                format!("--min-samples: expected per-frame, per-video or a number, got {n:?}")
+            })?),
+        };
+    }
+    if let Some(v) = a.track_eps {
+        cp.track_eps = v;
+    }
+    if let Some(v) = a.track_min_samples {
+        cp.track_min_samples = v;
+    }
+    if a.split_directions {
+        cp.join_directions = false;
+    }
+    if let Some(n) = &a.noise {
+        cp.noise = match n.as_str() {
+            "distinct" => NoisePolicy::Distinct,
+            "ignore" => NoisePolicy::Ignore,
+            _ => anyhow::bail!("--noise: expected distinct or ignore, got {n:?}"),
+        };
+    }
+    if let Some(v) = a.min_group_fraction {
+        cp.min_group_fraction = v;
+    }
+    if let Some(v) = a.vote_fraction {
+        ap.vote_fraction = v;
+    }
+    if let Some(v) = a.min_support {
+        ap.min_support = v;
+    }
+    let c = cluster(&set, &cp)?;
+    let asm = assemble(&set, &c, &ap)?;
+    let source = crate::video::open(&a.frames, &crate::video::SourceOptions::default())
+        .with_context(|| format!("opening the frames {}", a.frames.display()))?;
+    let opts = WriteOptions {
+        yolo: a.yolo,
+        video: Some(input_ref(&a.frames)?),
+        tracks: Some(input_ref(&a.tracks)?),
+        jpeg_quality: None,
+    };
+    let frames = source.map(|f| f.map_err(anyhow::Error::from));
+    let m = write_dataset(&a.out, frames, &set, &c, &asm, &opts)?;
+    println!(
+        "{} objects, {} items over {} frames from {} tracks ({} cluster tracks discarded) in {:.2} s; dataset: {}",
+        m.objects.len(),
+        m.items,
+        m.num_frames,
+        m.tracks_total,
+        m.cluster_tracks_discarded,
+        c.timings.validate_s + c.timings.frames_s + c.timings.cluster_tracks_s + c.timings.tracks_s,
+        a.out.display()
+    );
+    for o in &m.objects {
+        println!(
+            "  {}: first grasped at frame {}, {} cluster tracks, {} items",
+            o.name, o.first_grasp_frame, o.cluster_tracks, o.items
+        );
+    }
+    println!("review: {}", a.out.join("report.html").display());
+    Ok(())
+}
+
+fn run_review(a: ReviewArgs) -> Result<()> {
+    let mut ops: Vec<ReviewOp> = Vec::new();
+    ops.extend(a.merge);
+    ops.extend(a.split);
+    ops.extend(a.drop.into_iter().map(ReviewOp::Drop));
+    ops.extend(a.drop_frames);
+    anyhow::ensure!(
+        !ops.is_empty(),
+        "nothing to do: give --merge, --split, --drop or --drop-frames"
+    );
+    let m = review(&a.dataset, &ops)?;
+    println!(
+        "applied {}; now {} objects, {} items",
+        ops.iter()
+            .map(|o| o.to_string())
+            .collect::<Vec<_>>()
+            .join("; "),
+        m.objects.len(),
+        m.items
+    );
+    Ok(())
+}
+
+fn run_oracle(a: OracleArgs) -> Result<()> {
+    let gt = crate::synth::GroundTruth::load(&a.gt)?;
+    let cfg = OracleConfig {
+        seed: a.seed,
+        ..OracleConfig::default()
+    };
+    let (seeds, truth) = oracle_seeds(&gt, &cfg)?;
+    let tracks = oracle_tracks(&gt, &seeds, &truth, &cfg)?;
+    if let Some(p) = &a.seeds_out {
+        seeds.save(p)?;
+    }
+    tracks.save(&a.out)?;
+    println!(
+        "{} oracle seeds, {} tracks → {}",
+        seeds.seeds.len(),
+        tracks.tracks.len(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn run_eval(a: SodcEvalArgs) -> Result<()> {
+    let gt = crate::synth::GroundTruth::load(&a.gt)?;
+    let coco = crate::coco::CocoGt::load(&a.dataset.join("annotations.json"))?;
+    let mut items = Vec::new();
+    for ann in &coco.annotations {
+        let mask = ann
+            .rle()
+            .with_context(|| format!("annotation {} has no RLE mask", ann.id))?;
+        items.push(super::assemble::DatasetItem {
+            frame: ann.image_id as u32,
+            label: (ann.category_id - 1) as u32,
+            bbox: ann.bbox(),
+            mask,
+            support: 0,
+            score: 1.0,
+        });
+    }
+    let m = evaluate(&items, &gt_boxes(&gt), &MetricParams::default());
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&m)?);
+    } else {
+        println!(
+            "precision {:.3}  recall {:.3}  purity {:.3}  found once {}/{}  split {:?}  missed {:?}  distractor labels {:?}  unmatched labels {:?}  -> {}",
+            m.precision,
+            m.recall,
+            m.purity,
+            m.found_once,
+            m.manipulated_objects,
+            m.split,
+            m.missed,
+            m.distractor_labels,
+            m.unmatched_labels,
+            if m.meets_bar() {
+                "meets the bar"
+            } else {
+                "BELOW the bar"
+            }
+        );
+    }
+    Ok(())
+}
