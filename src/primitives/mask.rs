@@ -140,7 +140,7 @@ impl Mask {
             words.len(),
             len.div_ceil(64)
         );
-        if len % 64 != 0
+        if !len.is_multiple_of(64)
             && let Some(last) = words.last_mut()
         {
             *last &= (1u64 << (len % 64)) - 1;

@@ -115,7 +115,7 @@ impl DemoConfig {
         );
         if self.format == FrameFormat::Mp4 {
             ensure!(
-                self.width % 2 == 0 && self.height % 2 == 0,
+                self.width.is_multiple_of(2) && self.height.is_multiple_of(2),
                 "--format mp4 needs an even --width and --height (H.264 4:2:0), got {}x{}",
                 self.width,
                 self.height

@@ -74,7 +74,7 @@ impl Mp4Writer {
         options: EncodeOptions,
     ) -> Result<Self> {
         ensure!(
-            width >= 16 && height >= 16 && width % 2 == 0 && height % 2 == 0,
+            width >= 16 && height >= 16 && width.is_multiple_of(2) && height.is_multiple_of(2),
             "H.264 (4:2:0) needs even frame sizes of at least 16x16, got {width}x{height} for {}",
             path.display()
         );
