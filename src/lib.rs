@@ -6,6 +6,7 @@
 //! `primitives` holds the small typed values they exchange.
 
 pub mod demo;
+pub mod detector;
 pub mod eval;
 pub mod primitives;
 pub mod report;

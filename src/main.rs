@@ -19,6 +19,10 @@ enum Command {
     Eval(showtell::eval::cli::EvalArgs),
     /// DAVIS video-object-segmentation J and F for mask sequences.
     EvalVos(showtell::eval::cli::EvalVosArgs),
+    /// Train the manipulated-objects detector on a COCO dataset.
+    Train(showtell::detector::cli::TrainArgs),
+    /// Run a trained detector on an image, a frame folder or a COCO dataset's images.
+    Detect(showtell::detector::cli::DetectArgs),
 }
 
 fn main() -> Result<()> {
@@ -35,5 +39,7 @@ fn main() -> Result<()> {
         Command::Synth(a) => showtell::synth::cli::run(a),
         Command::Eval(a) => showtell::eval::cli::run_eval(a),
         Command::EvalVos(a) => showtell::eval::cli::run_eval_vos(a),
+        Command::Train(a) => showtell::detector::cli::run_train(a),
+        Command::Detect(a) => showtell::detector::cli::run_detect(a),
     }
 }
