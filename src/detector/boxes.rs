@@ -85,15 +85,25 @@ pub fn iou_matrix(a: &[BBox], b: &[BBox]) -> Vec<f32> {
 pub fn nms(boxes: &[BBox], scores: &[f32], iou_threshold: f32) -> Vec<usize> {
     let mut order: Vec<usize> = (0..boxes.len().min(scores.len())).collect();
     order.sort_by(|&i, &j| scores[j].total_cmp(&scores[i]));
-    nms_sorted(boxes, &order, iou_threshold)
+    nms_sorted(boxes, &order, iou_threshold, usize::MAX)
 }
 
-/// NMS over candidates already in decreasing score order.
-fn nms_sorted(boxes: &[BBox], order: &[usize], iou_threshold: f32) -> Vec<usize> {
+/// NMS over candidates already in decreasing score order, stopping once `max_keep` boxes are
+/// kept: later candidates cannot change which boxes come first, so the result equals the
+/// first `max_keep` of a full NMS, at a fraction of its O(kept · n) cost.
+pub fn nms_sorted(
+    boxes: &[BBox],
+    order: &[usize],
+    iou_threshold: f32,
+    max_keep: usize,
+) -> Vec<usize> {
     let areas: Vec<f32> = order.iter().map(|&i| area(&boxes[i])).collect();
     let mut suppressed = vec![false; order.len()];
     let mut keep = Vec::new();
     for a in 0..order.len() {
+        if keep.len() >= max_keep {
+            break;
+        }
         if suppressed[a] {
             continue;
         }
@@ -137,7 +147,7 @@ pub fn batched_nms(
     }
     let mut keep: Vec<usize> = per_class
         .iter()
-        .flat_map(|idx| nms_sorted(boxes, idx, iou_threshold))
+        .flat_map(|idx| nms_sorted(boxes, idx, iou_threshold, usize::MAX))
         .collect();
     keep.sort_by(|&i, &j| scores[j].total_cmp(&scores[i]).then(i.cmp(&j)));
     keep

@@ -13,7 +13,7 @@ use super::backbone::{FeatureExtractor, TractBackbone};
 use super::data::{CocoFile, Dataset};
 use super::train::{TrainOptions, train};
 use super::{Detection, Detector};
-use crate::primitives::draw::{draw_labeled_box, palette};
+use crate::primitives::draw::{contact_sheet, draw_labeled_box, palette};
 use crate::util;
 
 #[derive(Args, Debug)]
@@ -66,6 +66,9 @@ pub struct DetectArgs {
     /// Also write each frame with its boxes drawn into this folder.
     #[arg(long)]
     pub overlay: Option<PathBuf>,
+    /// Also write a contact sheet (PNG) of 12 evenly spaced frames with their detections.
+    #[arg(long)]
+    pub sheet: Option<PathBuf>,
     /// Keep detections scoring above this.
     #[arg(long)]
     pub score_thresh: Option<f32>,
@@ -134,7 +137,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     let report = train(&dataset, backbone.as_ref(), &opts, &a.out, &STOP)?;
     let m = &report.best;
     eprintln!(
-        "{} model in {}: best epoch {:?} (val mAP@.5 {}), features {:.1} s, training {:.1} s",
+        "{} model in {}: best epoch {:?} (val mAP@.5 {}), cached features {:.1} s, training {:.1} s{}",
         if report.interrupted {
             "interrupted;"
         } else {
@@ -150,7 +153,12 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
             .map(|v| format!("{v:.4}"))
             .unwrap_or_else(|| "n/a".into()),
         report.feature_seconds,
-        report.train_seconds
+        report.train_seconds,
+        if opts.augment.is_some() {
+            " (augmented images' features computed inside training)"
+        } else {
+            ""
+        }
     );
     Ok(())
 }
@@ -173,6 +181,8 @@ struct ResultEntry {
 
 struct InputFrame {
     path: PathBuf,
+    /// Unique overlay file name (COCO datasets reuse frame names across scenes).
+    overlay_name: String,
     image_id: u64,
     frame_index: usize,
     timestamp: Option<f64>,
@@ -186,6 +196,11 @@ fn is_image(p: &Path) -> bool {
             .as_deref(),
         Some("jpg" | "jpeg" | "png")
     )
+}
+
+fn overlay_name(path: &Path, index: usize) -> String {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned());
+    format!("{}.jpg", stem.unwrap_or_else(|| index.to_string()))
 }
 
 fn list_inputs(input: &Path, fps: Option<f64>) -> Result<Vec<InputFrame>> {
@@ -206,6 +221,7 @@ fn list_inputs(input: &Path, fps: Option<f64>) -> Result<Vec<InputFrame>> {
             .into_iter()
             .enumerate()
             .map(|(i, path)| InputFrame {
+                overlay_name: overlay_name(&path, i),
                 path,
                 image_id: i as u64,
                 frame_index: i,
@@ -229,6 +245,13 @@ fn list_inputs(input: &Path, fps: Option<f64>) -> Result<Vec<InputFrame>> {
                 .into_iter()
                 .enumerate()
                 .map(|(i, im)| InputFrame {
+                    overlay_name: format!(
+                        "{}.jpg",
+                        Path::new(&im.file_name)
+                            .with_extension("")
+                            .to_string_lossy()
+                            .replace(['/', '\\'], "_")
+                    ),
                     path: root.join(&im.file_name),
                     image_id: im.id,
                     frame_index: im.frame_index.unwrap_or(i),
@@ -237,6 +260,7 @@ fn list_inputs(input: &Path, fps: Option<f64>) -> Result<Vec<InputFrame>> {
                 .collect())
         }
         "jpg" | "jpeg" | "png" => Ok(vec![InputFrame {
+            overlay_name: overlay_name(input, 0),
             path: input.to_path_buf(),
             image_id: 0,
             frame_index: 0,
@@ -274,7 +298,9 @@ pub fn run_detect(a: DetectArgs) -> Result<()> {
     let pb = util::progress(frames.len() as u64, "detect");
     let mut results = Vec::new();
     let mut total = std::time::Duration::ZERO;
-    for f in &frames {
+    let sheet_every = frames.len().div_ceil(12).max(1);
+    let mut tiles = Vec::new();
+    for (k, f) in frames.iter().enumerate() {
         let img = image::open(&f.path)
             .with_context(|| format!("reading {}", f.path.display()))?
             .to_rgb8();
@@ -286,15 +312,16 @@ pub fn run_detect(a: DetectArgs) -> Result<()> {
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        if let Some(dir) = &a.overlay {
+        let want_tile = a.sheet.is_some() && k % sheet_every == 0;
+        if a.overlay.is_some() || want_tile {
             let mut canvas = img.clone();
             draw_detections(&mut canvas, &dets);
-            let stem = f.path.file_stem().map(|s| s.to_string_lossy().into_owned());
-            let out = dir.join(format!(
-                "{}.jpg",
-                stem.unwrap_or_else(|| f.frame_index.to_string())
-            ));
-            util::save_image(&out, &canvas)?;
+            if let Some(dir) = &a.overlay {
+                util::save_image(&dir.join(&f.overlay_name), &canvas)?;
+            }
+            if want_tile {
+                tiles.push((canvas, format!("{} ({} det.)", f.frame_index, dets.len())));
+            }
         }
         for d in dets {
             results.push(ResultEntry {
@@ -314,6 +341,9 @@ pub fn run_detect(a: DetectArgs) -> Result<()> {
     }
     pb.finish_and_clear();
     util::write_json(&a.out, &results)?;
+    if let Some(p) = &a.sheet {
+        util::save_image(p, &contact_sheet(&tiles, 4, 320))?;
+    }
     eprintln!(
         "{} detections on {} frames ({:.1} ms per frame) → {}",
         results.len(),

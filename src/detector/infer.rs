@@ -10,7 +10,7 @@ use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::anchors::AnchorSpec;
-use super::boxes::{BoxCoder, batched_nms, nms};
+use super::boxes::{BoxCoder, batched_nms, nms_sorted};
 use super::model::{Head, NeckInput};
 use super::roi_align::Roi;
 use crate::primitives::BBox;
@@ -116,7 +116,6 @@ pub fn propose(
     order.sort_by(|&i, &j| objectness[j].total_cmp(&objectness[i]).then(i.cmp(&j)));
     let (w, h) = (image_size.0 as f32, image_size.1 as f32);
     let mut boxes = Vec::with_capacity(order.len());
-    let mut scores = Vec::with_capacity(order.len());
     for &i in &order {
         let d = [
             deltas[4 * i],
@@ -127,11 +126,14 @@ pub fn propose(
         let b = BoxCoder::RPN.decode(&d, &anchors[i]).clamp(w, h);
         if b.x1 - b.x0 >= min_size && b.y1 - b.y0 >= min_size && objectness[i].is_finite() {
             boxes.push(b);
-            scores.push(objectness[i]);
         }
     }
-    let keep = nms(&boxes, &scores, nms_iou);
-    keep.into_iter().take(post_nms).map(|i| boxes[i]).collect()
+    // Candidates are already in decreasing score order.
+    let order: Vec<usize> = (0..boxes.len()).collect();
+    nms_sorted(&boxes, &order, nms_iou, post_nms)
+        .into_iter()
+        .map(|i| boxes[i])
+        .collect()
 }
 
 /// Turn RoI-head outputs into detections: softmax, class-specific decoding, clip, score

@@ -3,7 +3,23 @@
 //!
 //! Training ([`train::train`]) caches backbone features, trains neck + RPN + RoI head with Adam
 //! and writes a model directory ([`store`]); [`Detector`] loads it once and serves
-//! `detect(&Frame)` from any thread.
+//! `detect(&Frame)` from any thread:
+//!
+//! ```no_run
+//! # use std::sync::Arc;
+//! # use showtell::detector::{Detector, TractBackbone};
+//! # fn main() -> anyhow::Result<()> {
+//! let backbone = Arc::new(TractBackbone::from_file(&TractBackbone::locate(None)?)?);
+//! let det = Detector::load("model".as_ref(), backbone)?;
+//! # let frame: showtell::primitives::Frame = unimplemented!();
+//! for d in det.detect(&frame)? {
+//!     println!("{} ({}) {:.2} {:?}", d.label, d.class, d.score, d.bbox);
+//! }
+//! # Ok(()) }
+//! ```
+//!
+//! The backbone is behind [`FeatureExtractor`], so any EfficientNet-Lite0 runner with the same
+//! weights (the model records the ONNX's SHA-256 and refuses others) can be plugged in.
 
 pub mod anchors;
 pub mod augment;

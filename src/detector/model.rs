@@ -25,9 +25,10 @@ pub struct RpnParams {
     pub bg_iou: f32,
     pub batch_per_image: usize,
     pub positive_fraction: f32,
+    /// 1000 / 300 rather than torchvision's 2000 / 2000: scenes hold a handful of objects, the
+    /// RoI sampler draws 128 per image from these anyway, and proposal NMS is the dearest
+    /// non-matrix step of a training step.
     pub pre_nms_train: usize,
-    /// 512 rather than torchvision's 2000: scenes hold a handful of objects, and the RoI
-    /// sampler draws 128 per image from these anyway.
     pub post_nms_train: usize,
     pub pre_nms_test: usize,
     /// 100 rather than 1000: keeps the RoI head at a few ms per frame.
@@ -43,8 +44,8 @@ impl Default for RpnParams {
             bg_iou: 0.3,
             batch_per_image: 256,
             positive_fraction: 0.5,
-            pre_nms_train: 2000,
-            post_nms_train: 512,
+            pre_nms_train: 1000,
+            post_nms_train: 300,
             pre_nms_test: 1000,
             post_nms_test: 100,
             nms: 0.7,
