@@ -86,6 +86,7 @@ fn quick_options(epochs: usize) -> TrainOptions {
         augment: None,
         val_fraction: 0.2,
         val_segments: 2,
+        roi_channels: None,
     }
 }
 

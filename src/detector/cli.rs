@@ -45,6 +45,9 @@ pub struct TrainArgs {
     /// Number of contiguous time segments the validation frames are taken from.
     #[arg(long, default_value_t = 5)]
     pub val_segments: usize,
+    /// Channels of the thin map RoIs are pooled from (default 64).
+    #[arg(long)]
+    pub roi_channels: Option<usize>,
     /// EfficientNet-Lite0 ONNX (default: $SHOWTELL_BACKBONE, else the model cache).
     #[arg(long)]
     pub backbone: Option<PathBuf>,
@@ -112,6 +115,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         augment: (!a.eval_protocol).then(AugmentParams::default),
         val_fraction: a.val_fraction,
         val_segments: a.val_segments,
+        roi_channels: a.roi_channels,
     };
     static STOP: AtomicBool = AtomicBool::new(false);
     ctrlc::set_handler(|| {

@@ -34,6 +34,8 @@ pub struct TrainOptions {
     pub augment: Option<AugmentParams>,
     pub val_fraction: f32,
     pub val_segments: usize,
+    /// Channels of the map RoIs are pooled from (default 64; see [`HeadConfig`]).
+    pub roi_channels: Option<usize>,
 }
 
 impl Default for TrainOptions {
@@ -46,6 +48,7 @@ impl Default for TrainOptions {
             augment: Some(AugmentParams::default()),
             val_fraction: 0.15,
             val_segments: 5,
+            roi_channels: None,
         }
     }
 }
@@ -137,12 +140,16 @@ pub fn train(
         );
     }
     let info = backbone.info().clone();
-    let config = HeadConfig::new(
+    let mut config = HeadConfig::new(
         info.c3_channels,
         info.c4_channels,
         info.c5_channels,
         dataset.classes.len(),
     );
+    if let Some(c) = opts.roi_channels {
+        ensure!(c > 0, "roi channels must be at least 1");
+        config.roi_channels = c;
+    }
 
     // Features of every image without augmentation, computed once: validation always uses
     // them, and so does training under the evaluation protocol. With augmentation, training
