@@ -164,6 +164,14 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
             ""
         }
     );
+    if report.interrupted {
+        // A usable model exists, but the run did not finish: let scripts notice.
+        bail!(
+            "training interrupted after epoch {}; {} holds the best epoch so far",
+            m.training.epoch,
+            a.out.display()
+        );
+    }
     Ok(())
 }
 
