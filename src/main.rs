@@ -25,6 +25,10 @@ enum Command {
     Sodc(showtell::sodc::cli::SodcArgs),
     /// Inspect an MP4/MOV or frame folder, or extract its frames.
     Video(showtell::video::cli::VideoArgs),
+    /// Train the manipulated-objects detector on a COCO dataset.
+    Train(showtell::detector::cli::TrainArgs),
+    /// Run a trained detector on an image, a frame folder or a COCO dataset's images.
+    Detect(showtell::detector::cli::DetectArgs),
 }
 
 fn main() -> Result<()> {
@@ -44,5 +48,7 @@ fn main() -> Result<()> {
         Command::Models(a) => showtell::models::cli::run(a),
         Command::Video(a) => showtell::video::cli::run(a),
         Command::Sodc(a) => showtell::sodc::cli::run(a),
+        Command::Train(a) => showtell::detector::cli::run_train(a),
+        Command::Detect(a) => showtell::detector::cli::run_detect(a),
     }
 }
