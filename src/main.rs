@@ -21,11 +21,14 @@ enum Command {
     EvalVos(showtell::eval::cli::EvalVosArgs),
     /// Pretrained models: fetch, check, bundle for an offline robot, list.
     Models(showtell::models::cli::ModelsArgs),
+    /// Salient Objects Dataset Creation, stage by stage.
+    Sodc(showtell::sodc::cli::SodcArgs),
     /// Inspect an MP4/MOV or frame folder, or extract its frames.
     Video(showtell::video::cli::VideoArgs),
-    /// Salient-objects dataset creation, step by step.
-    #[command(subcommand)]
-    Sodc(showtell::sodc::track::cli::SodcCommand),
+    /// Train the manipulated-objects detector on a COCO dataset.
+    Train(showtell::detector::cli::TrainArgs),
+    /// Run a trained detector on an image, a frame folder or a COCO dataset's images.
+    Detect(showtell::detector::cli::DetectArgs),
 }
 
 fn main() -> Result<()> {
@@ -44,6 +47,8 @@ fn main() -> Result<()> {
         Command::EvalVos(a) => showtell::eval::cli::run_eval_vos(a),
         Command::Models(a) => showtell::models::cli::run(a),
         Command::Video(a) => showtell::video::cli::run(a),
-        Command::Sodc(c) => showtell::sodc::track::cli::run(c),
+        Command::Sodc(a) => showtell::sodc::cli::run(a),
+        Command::Train(a) => showtell::detector::cli::run_train(a),
+        Command::Detect(a) => showtell::detector::cli::run_detect(a),
     }
 }

@@ -227,7 +227,10 @@ mod tests {
         let n = gw * gh;
         let mut data: Vec<f32> = (0..n * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
         for i in 0..n {
-            let norm: f32 = (0..dim).map(|c| data[c * n + i].powi(2)).sum::<f32>().sqrt();
+            let norm: f32 = (0..dim)
+                .map(|c| data[c * n + i].powi(2))
+                .sum::<f32>()
+                .sqrt();
             for c in 0..dim {
                 data[c * n + i] /= norm;
             }

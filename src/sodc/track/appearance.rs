@@ -51,7 +51,10 @@ impl Appearance {
         for a in 0..n_fg {
             for b in 0..n_fg {
                 if a != b {
-                    let s = dot(&protos[a * f.dim..(a + 1) * f.dim], &protos[b * f.dim..(b + 1) * f.dim]);
+                    let s = dot(
+                        &protos[a * f.dim..(a + 1) * f.dim],
+                        &protos[b * f.dim..(b + 1) * f.dim],
+                    );
                     best[a] = best[a].max(s);
                 }
             }
@@ -247,7 +250,10 @@ mod tests {
         let found = app.find(&later, 5.0, 60.0).unwrap();
         let on: Vec<usize> = (0..gw * gh).filter(|&i| found[i] > 0.5).collect();
         assert_eq!(on.len(), 20, "{on:?}");
-        assert!(on.iter().all(|&i| (20..25).contains(&(i % gw)) && (10..14).contains(&(i / gw))));
+        assert!(
+            on.iter()
+                .all(|&i| (20..25).contains(&(i % gw)) && (10..14).contains(&(i / gw)))
+        );
         // Too small a size window: not found.
         assert!(app.find(&later, 30.0, 60.0).is_none());
         // The object absent: nothing object-like.

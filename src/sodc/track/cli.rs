@@ -1,34 +1,16 @@
-//! `showtell sodc track` and `showtell sodc track-vos`.
+//! `showtell sodc track` and `showtell sodc track-vos` (dispatched from `sodc::cli`).
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail, ensure};
 
-use super::features::{
-    CacheKey, FeatureCache, FeatureConfig, FeatureExtractor, FeatureStore, default_cache_root,
-};
+use super::features::{CacheKey, FeatureCache, FeatureExtractor, FeatureStore, default_cache_root};
 use super::run::{self, Timings, TrackerConfig};
 use super::{VideoRef, vos};
 use crate::models::{self, ModelId, runtime};
 use crate::sodc::seed::SeedSet;
 use crate::util;
 use crate::video::{self, Resize, SourceOptions};
-
-/// SODC steps, run one at a time.
-#[derive(clap::Subcommand, Debug)]
-pub enum SodcCommand {
-    /// Step 2: track every seed forwards and backwards through the whole video.
-    Track(TrackArgs),
-    /// Video object segmentation from a first-frame mask (DAVIS layout), to measure the tracker.
-    TrackVos(TrackVosArgs),
-}
-
-pub fn run(cmd: SodcCommand) -> Result<()> {
-    match cmd {
-        SodcCommand::Track(a) => run_track(a),
-        SodcCommand::TrackVos(a) => run_track_vos(a),
-    }
-}
 
 /// Tracker settings shared by both commands (defaults are the measured ones).
 #[derive(clap::Args, Debug, Clone)]
@@ -135,7 +117,7 @@ pub struct TrackArgs {
     pub tune: TuneArgs,
 }
 
-fn run_track(a: TrackArgs) -> Result<()> {
+pub fn run_track(a: TrackArgs) -> Result<()> {
     let start = std::time::Instant::now();
     let seeds = SeedSet::load(&a.seeds)?;
     ensure!(
@@ -164,8 +146,8 @@ fn run_track(a: TrackArgs) -> Result<()> {
         resize,
         ..SourceOptions::default()
     };
-    let src = video::open(&a.video, &opts)
-        .with_context(|| format!("opening {}", a.video.display()))?;
+    let src =
+        video::open(&a.video, &opts).with_context(|| format!("opening {}", a.video.display()))?;
     let info = src.info().clone();
     ensure!(
         (info.output_width, info.output_height) == (v.width, v.height),
@@ -212,33 +194,14 @@ fn run_track(a: TrackArgs) -> Result<()> {
         tracing::info!("feature cache {}", cache.dir().display());
         FeatureStore::Disk(cache)
     };
-    let mut timings = Timings::default();
-    let n = v.num_frames as u64;
-    let pb = util::progress(n, "features");
-    let frames = src
-        .enumerate()
-        .map(|(i, f)| f.map(|f| (i as u32, f.image)).map_err(anyhow::Error::from));
-    let num = run::compute_features(frames, &ex, &store, &mut timings, &|| pb.inc(1))?;
-    pb.finish_and_clear();
-    let pass_seeds = run::pass_seeds(&seeds)?;
-    let pb = util::progress(2 * n, "tracking");
-    let tracks = run::track_all(
-        &pass_seeds,
-        num,
-        &store,
-        (v.width, v.height),
-        &cfg.propagation,
-        &mut timings,
-        &|| pb.inc(1),
-    )?;
-    pb.finish_and_clear();
-    let video = VideoRef {
+    let frames = src.map(|f| f.map(|f| f.image).map_err(anyhow::Error::from));
+    let (mut set, mut timings) = run::track_seeds(frames, &seeds, &ex, &cfg, &store, true)?;
+    set.video = VideoRef {
         sha256: Some(sha),
         path: Some(a.video.display().to_string()),
         fps: if v.fps > 0.0 { v.fps } else { info.fps },
         ..v.clone()
     };
-    let set = run::track_set(&seeds, video, tracks)?;
     set.save(&a.out)?;
     timings.total_ms = start.elapsed().as_secs_f64() * 1e3;
     if let Some(p) = &a.timings {
@@ -274,7 +237,7 @@ pub struct TrackVosArgs {
     pub tune: TuneArgs,
 }
 
-fn run_track_vos(a: TrackVosArgs) -> Result<()> {
+pub fn run_track_vos(a: TrackVosArgs) -> Result<()> {
     let (cfg, ex) = a.tune.setup()?;
     let r = vos::track_folder(&a.frames, &a.first_mask, &ex, &cfg, true)?;
     vos::write_masks(&a.out, &r)?;

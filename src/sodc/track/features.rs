@@ -186,7 +186,8 @@ impl FeatureExtractor {
         let c3 = runtime::floats(&outs[0])?;
         let c4 = runtime::floats(&outs[1])?;
         ensure!(
-            outs[0].shape() == [1, C3_DIM, gh, gw] && outs[1].shape() == [1, C4_DIM, gh / 2, gw / 2],
+            outs[0].shape() == [1, C3_DIM, gh, gw]
+                && outs[1].shape() == [1, C4_DIM, gh / 2, gw / 2],
             "backbone maps of shapes {:?} and {:?}",
             outs[0].shape(),
             outs[1].shape()
@@ -311,7 +312,10 @@ impl FeatureCache {
         match decode(&bytes) {
             Ok(f) => Some(f),
             Err(e) => {
-                tracing::warn!("ignoring cached features {}: {e:#}", self.path(frame).display());
+                tracing::warn!(
+                    "ignoring cached features {}: {e:#}",
+                    self.path(frame).display()
+                );
                 None
             }
         }
@@ -460,7 +464,10 @@ mod tests {
         assert!(cache.get(4).is_none());
         cache.put(4, &f).unwrap();
         let g = cache.get(4).unwrap();
-        assert_eq!((g.gw, g.gh, g.dim, g.analysis_size), (6, 3, 9, f.analysis_size));
+        assert_eq!(
+            (g.gw, g.gh, g.dim, g.analysis_size),
+            (6, 3, 9, f.analysis_size)
+        );
         let err = f
             .data
             .iter()

@@ -84,10 +84,7 @@ pub fn compute_features(
     for item in frames {
         let (frame, img) = item?;
         timings.decode_ms += ms(t);
-        ensure!(
-            frame == n,
-            "frames out of order: got {frame}, expected {n}"
-        );
+        ensure!(frame == n, "frames out of order: got {frame}, expected {n}");
         if store.get(frame)?.is_some() {
             timings.cached_frames += 1;
         } else {
@@ -205,4 +202,69 @@ pub fn masks_of(points: &[TrackPoint], num_frames: u32, size: (u32, u32)) -> Res
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
+}
+
+/// The tracker as a library call: descriptors of every frame (into `store`, so a re-run with
+/// the same store skips the backbone), then both passes for every seed of `seeds`.
+///
+/// `frames` yields the video's frames in order, exactly the frames the seeder saw (same rate and
+/// size as `seeds.video`); a [`crate::video::VideoSource`] maps to it with
+/// `src.map(|f| f.map(|f| f.image).map_err(anyhow::Error::from))`, a `Vec<RgbImage>` with
+/// `v.into_iter().map(Ok)`. The track set's video record is `seeds.video`; hands are carried.
+pub fn track_seeds(
+    frames: impl Iterator<Item = Result<RgbImage>>,
+    seeds: &SeedSet,
+    extractor: &FeatureExtractor,
+    cfg: &TrackerConfig,
+    store: &FeatureStore,
+    show_progress: bool,
+) -> Result<(TrackSet, Timings)> {
+    let start = Instant::now();
+    seeds.validate()?;
+    let v = &seeds.video;
+    let n = v.num_frames as u64;
+    let bar = |len: u64, what: &str| {
+        if show_progress {
+            crate::util::progress(len, what)
+        } else {
+            indicatif::ProgressBar::hidden()
+        }
+    };
+    let mut timings = Timings::default();
+    let pb = bar(n, "features");
+    let size = (v.width, v.height);
+    let frames = frames.enumerate().map(|(i, f)| {
+        let img = f.with_context(|| format!("reading frame {i}"))?;
+        ensure!(
+            img.dimensions() == size,
+            "frame {i} is {}x{}, the seeds were made on {}x{} frames",
+            img.width(),
+            img.height(),
+            size.0,
+            size.1
+        );
+        Ok((i as u32, img))
+    });
+    let num = compute_features(frames, extractor, store, &mut timings, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    ensure!(
+        num == v.num_frames,
+        "the video yields {num} frames, the seed set describes {}",
+        v.num_frames
+    );
+    let pass = pass_seeds(seeds)?;
+    let pb = bar(2 * n, "tracking");
+    let tracks = track_all(
+        &pass,
+        num,
+        store,
+        size,
+        &cfg.propagation,
+        &mut timings,
+        &|| pb.inc(1),
+    )?;
+    pb.finish_and_clear();
+    let set = track_set(seeds, v.clone(), tracks)?;
+    timings.total_ms = ms(start);
+    Ok((set, timings))
 }

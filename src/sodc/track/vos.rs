@@ -65,10 +65,9 @@ pub fn track_folder(
     let store = FeatureStore::memory();
     let mut timings = Timings::default();
     use crate::video::VideoSource;
-    let frames = src.enumerate().map(|(i, f)| {
-        f.map(|f| (i as u32, f.image))
-            .map_err(anyhow::Error::from)
-    });
+    let frames = src
+        .enumerate()
+        .map(|(i, f)| f.map(|f| (i as u32, f.image)).map_err(anyhow::Error::from));
     let num = compute_features(frames, extractor, &store, &mut timings, &|| pb.inc(1))?;
     let order: Vec<u32> = (0..num).collect();
     let seed = PassSeed {
