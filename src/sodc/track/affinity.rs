@@ -286,10 +286,10 @@ mod tests {
                     }
                 }
                 cand.sort_by(|p, q| q.0.total_cmp(&p.0));
-                for r in 0..4 {
+                for (r, &(want_sim, want_src)) in cand.iter().take(4).enumerate() {
                     let got = aff.sim[i * 4 + r];
-                    assert!((got - cand[r].0).abs() < 1e-5, "cell {i} rank {r}");
-                    assert_eq!(aff.src[i * 4 + r], cand[r].1, "cell {i} rank {r}");
+                    assert!((got - want_sim).abs() < 1e-5, "cell {i} rank {r}");
+                    assert_eq!(aff.src[i * 4 + r], want_src, "cell {i} rank {r}");
                 }
                 let ws: f32 = aff.weight[i * 4..i * 4 + 4].iter().sum();
                 assert!((ws - 1.0).abs() < 1e-5);

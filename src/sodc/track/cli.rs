@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail, ensure};
 
 use super::features::{CacheKey, FeatureCache, FeatureExtractor, FeatureStore, default_cache_root};
-use super::run::{self, Timings, TrackerConfig};
+use super::run::{self, TrackerConfig};
 use super::{VideoRef, vos};
 use crate::models::{self, ModelId, runtime};
 use crate::sodc::seed::SeedSet;

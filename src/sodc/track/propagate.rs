@@ -288,7 +288,7 @@ impl Active {
             self.lost_for += 1;
             labels.iter_mut().for_each(|v| *v = 0.0);
             if p.reacquire_every > 0
-                && (self.lost_for - 1) % p.reacquire_every == 0
+                && (self.lost_for - 1).is_multiple_of(p.reacquire_every)
                 && let Some(app) = &self.appearance
             {
                 let s1 = Instant::now();
