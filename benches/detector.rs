@@ -16,7 +16,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use showtell::detector::augment::{AugmentParams, augment};
 use showtell::detector::backbone::{
-    BackboneInfo, FeatureExtractor, FeatureMap, FeatureMaps, TractBackbone, padded_size,
+    BackboneInfo, EffNetBackbone, FeatureExtractor, FeatureMap, FeatureMaps, padded_size,
 };
 use showtell::detector::infer::{AnchorCache, InferParams, StageTimes, detect_input};
 use showtell::detector::model::{Head, HeadConfig, NeckInput};
@@ -52,7 +52,7 @@ impl FeatureExtractor for ShapedStandIn {
     fn info(&self) -> &BackboneInfo {
         &self.0
     }
-    fn extract(&self, img: &RgbImage) -> anyhow::Result<FeatureMaps> {
+    fn extract(&self, img: &RgbImage, with_c5: bool) -> anyhow::Result<FeatureMaps> {
         let (pw, ph) = padded_size(img.width(), img.height());
         let map = |c: usize, s: u32| {
             let (h, w) = ((ph / s) as usize, (pw / s) as usize);
@@ -64,7 +64,7 @@ impl FeatureExtractor for ShapedStandIn {
         Ok(FeatureMaps {
             c3: map(40, 8)?,
             c4: map(112, 16)?,
-            c5: map(1280, 32)?,
+            c5: if with_c5 { Some(map(1280, 32)?) } else { None },
             image_size: (img.width(), img.height()),
             padded_size: (pw, ph),
         })
@@ -126,10 +126,16 @@ fn make_dataset(dir: &Path, n: usize) {
 
 fn main() -> anyhow::Result<()> {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    TractBackbone::set_threads(threads);
-    let real: Option<Arc<TractBackbone>> = TractBackbone::locate(None)
+    EffNetBackbone::set_threads(threads);
+    // Only an installed model: a benchmark must not start a download.
+    let real: Option<Arc<EffNetBackbone>> = showtell::models::cache_root()
         .ok()
-        .and_then(|p| TractBackbone::from_file(&p).ok())
+        .map(|r| {
+            r.join("efficientnet_lite0")
+                .join(showtell::models::MODEL_FILE)
+        })
+        .filter(|p| p.is_file())
+        .and_then(|p| EffNetBackbone::from_file(&p).ok())
         .map(Arc::new);
     let backbone: Arc<dyn FeatureExtractor> = match &real {
         Some(b) => b.clone(),
@@ -164,15 +170,30 @@ fn main() -> anyhow::Result<()> {
     let head = Head::init(&config, 1)?;
     let anchors = AnchorCache::default();
     let params = InferParams::from_head(&head);
-    let frames: Vec<RgbImage> = (0..5)
-        .map(|i| data.load_image(&data.items[i]).unwrap())
-        .collect();
+    let all_images = data.load_images()?;
+    let frames: Vec<RgbImage> = all_images[..5].to_vec();
     let mut rows: Vec<StageTimes> = Vec::new();
     let mut totals = Vec::new();
+    if real.is_some() {
+        // The cost the default head (no c5) avoids by cutting the backbone at c4.
+        let mut full = Vec::new();
+        for r in 0..13 {
+            let t0 = Instant::now();
+            backbone.extract(&frames[r % frames.len()], true)?;
+            if r >= 3 {
+                full.push(t0.elapsed());
+            }
+        }
+        println!(
+            "\nbackbone to c5 (not used by the default head), median of {}: {}",
+            full.len(),
+            ms(median(full))
+        );
+    }
     for r in 0..23 {
         let img = &frames[r % frames.len()];
         let t0 = Instant::now();
-        let f = backbone.extract(img)?;
+        let f = backbone.extract(img, config.use_c5)?;
         let input = NeckInput::from_features(&f)?;
         let mut t = StageTimes {
             backbone: t0.elapsed(),
@@ -220,11 +241,10 @@ fn main() -> anyhow::Result<()> {
             ..Default::default()
         },
     )?;
-    let inputs: Vec<NeckInput> = data.items[..10]
+    let inputs: Vec<NeckInput> = all_images[..10]
         .iter()
-        .map(|it| {
-            NeckInput::from_features(&backbone.extract(&data.load_image(it).unwrap()).unwrap())
-                .unwrap()
+        .map(|img| {
+            NeckInput::from_features(&backbone.extract(img, config.use_c5).unwrap()).unwrap()
         })
         .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -254,11 +274,10 @@ fn main() -> anyhow::Result<()> {
     let mut aug_prep = Vec::new();
     let mut arng = ChaCha8Rng::seed_from_u64(4);
     let ap = AugmentParams::default();
-    for it in data.items[..10].iter() {
-        let img = data.load_image(it)?;
+    for (it, img) in data.items[..10].iter().zip(&all_images) {
         let t0 = Instant::now();
-        let (a, _, _) = augment(&img, &it.boxes, &it.labels, &ap, &mut arng);
-        let _ = NeckInput::from_features(&backbone.extract(&a)?)?;
+        let (a, _, _) = augment(img, &it.boxes, &it.labels, &ap, &mut arng);
+        let _ = NeckInput::from_features(&backbone.extract(&a, config.use_c5)?)?;
         aug_prep.push(t0.elapsed());
     }
     println!(
@@ -291,6 +310,7 @@ fn main() -> anyhow::Result<()> {
         }
     );
     drop(inputs);
+    drop(all_images);
     println!("peak RSS so far: {:.0} MB", vm_hwm_mb());
 
     if std::env::var_os("DETECTOR_BENCH_QUICK").is_some() {

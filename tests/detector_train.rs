@@ -11,10 +11,10 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use image::{Rgb, RgbImage};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use showtell::coco::CocoDetection;
 use showtell::detector::backbone::{
     BackboneInfo, FeatureExtractor, FeatureMaps, PooledColorFeatures,
 };
-use showtell::detector::map::{ImageEval, mean_ap};
 use showtell::detector::store::{self, Manifest};
 use showtell::detector::{Dataset, Detector, TrainOptions, train::train};
 use showtell::primitives::{BBox, Frame};
@@ -55,7 +55,7 @@ fn make_scenes(dir: &Path, n: usize, seed: u64) {
                     BBox::new(x0, y0, x0 + s, y0 + s)
                 };
                 anns.push(serde_json::json!({
-                    "id": anns.len(), "image_id": f, "category_id": k,
+                    "id": anns.len() + 1, "image_id": f, "category_id": k,
                     "bbox": b.to_xywh(), "area": b.area(), "iscrowd": 0
                 }));
             }
@@ -87,31 +87,31 @@ fn quick_options(epochs: usize) -> TrainOptions {
         val_fraction: 0.2,
         val_segments: 2,
         roi_channels: None,
+        aug_variants: 2,
+        use_c5: false,
+        fc_dim: None,
+        roi_size: None,
+        roi_positive_fraction: None,
+        cosine_lr: false,
     }
 }
 
+/// pycocotools mAP@.5 and mAP@[.5:.95] of `det` on `data` (through `showtell::eval`).
 fn test_map(det: &Detector, data: &Dataset) -> (f32, f32) {
-    let mut all = Vec::new();
-    for it in &data.items {
-        let img = data.load_image(it).unwrap();
-        let d = det.detect(&Frame::new(0, 0.0, img)).unwrap();
-        all.push(
-            d.into_iter()
-                .map(|d| (d.class, d.score, d.bbox))
-                .collect::<Vec<_>>(),
-        );
+    let images = data.load_images().unwrap();
+    let mut dets = Vec::new();
+    for (it, img) in data.items.iter().zip(images) {
+        for d in det.detect(&Frame::new(0, 0.0, img)).unwrap() {
+            dets.push(CocoDetection::from_bbox(
+                it.image_id,
+                d.category_id,
+                &d.bbox,
+                d.score,
+            ));
+        }
     }
-    let evals: Vec<ImageEval<'_>> = data
-        .items
-        .iter()
-        .zip(&all)
-        .map(|(it, d)| ImageEval {
-            gt_boxes: &it.boxes,
-            gt_labels: &it.labels,
-            detections: d,
-        })
-        .collect();
-    mean_ap(&evals, 2).unwrap()
+    let r = showtell::eval::evaluate(&data.gt, &dets, &Default::default()).unwrap();
+    (r.summary.map50 as f32, r.summary.map as f32)
 }
 
 #[test]
@@ -192,8 +192,8 @@ fn loading_rejects_corruption_and_other_backbones() {
         fn info(&self) -> &BackboneInfo {
             &self.0
         }
-        fn extract(&self, img: &RgbImage) -> anyhow::Result<FeatureMaps> {
-            self.1.extract(img)
+        fn extract(&self, img: &RgbImage, c5: bool) -> anyhow::Result<FeatureMaps> {
+            self.1.extract(img, c5)
         }
     }
     let mut info = backbone.info().clone();
@@ -290,11 +290,11 @@ impl FeatureExtractor for StopAfter {
     fn info(&self) -> &BackboneInfo {
         self.inner.info()
     }
-    fn extract(&self, img: &RgbImage) -> anyhow::Result<FeatureMaps> {
+    fn extract(&self, img: &RgbImage, c5: bool) -> anyhow::Result<FeatureMaps> {
         if self.calls.fetch_add(1, Ordering::SeqCst) + 1 == self.after {
             self.stop.store(true, Ordering::SeqCst);
         }
-        self.inner.extract(img)
+        self.inner.extract(img, c5)
     }
 }
 
@@ -303,38 +303,45 @@ fn interrupt_keeps_the_last_complete_epoch() {
     let root = tempfile::tempdir().unwrap();
     make_scenes(&root.path().join("train"), 20, 5);
     let data = Dataset::load(&root.path().join("train")).unwrap();
-    let mut opts = quick_options(5);
+    let mut opts = quick_options(50);
     opts.augment = Some(Default::default());
-    let split = showtell::detector::data::time_split(20, opts.val_fraction, opts.val_segments);
-    // Validation features are cached first, then every training image is extracted once per
-    // epoch: stop part-way through epoch 2.
+    // Raise the flag as soon as the first epoch's model is on disk; training must stop within
+    // the epoch it is in and keep the last complete one.
+    let out = root.path().join("model");
+    let stop = Arc::new(AtomicBool::new(false));
+    let watcher = {
+        let (stop, json) = (stop.clone(), out.join(store::MODEL_JSON));
+        std::thread::spawn(move || {
+            while !json.exists() {
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            stop.store(true, Ordering::SeqCst);
+        })
+    };
+    let report = train(&data, &PooledColorFeatures::new(), &opts, &out, &stop).unwrap();
+    watcher.join().unwrap();
+    assert!(report.interrupted);
+    let m: Manifest = showtell::util::read_json(&out.join(store::MODEL_JSON)).unwrap();
+    assert_eq!(m.training.status, "interrupted");
+    assert!(
+        m.training.epoch >= 1 && m.training.epoch < 50,
+        "{}",
+        m.training.epoch
+    );
+    assert_eq!(m.training.log.len(), m.training.epoch);
+    Detector::load(&out, Arc::new(PooledColorFeatures::new())).unwrap();
+
+    // Stopped while features are being cached: an error, and no model.
     let stop = Arc::new(AtomicBool::new(false));
     let bb = StopAfter {
         inner: PooledColorFeatures::new(),
         calls: AtomicUsize::new(0),
-        after: split.val.len() + split.train.len() + 3,
+        after: 3,
         stop: stop.clone(),
     };
-    let out = root.path().join("model");
-    let report = train(&data, &bb, &opts, &out, &stop).unwrap();
-    assert!(report.interrupted);
-    let m: Manifest = showtell::util::read_json(&out.join(store::MODEL_JSON)).unwrap();
-    assert_eq!(m.training.status, "interrupted");
-    assert_eq!(m.training.epoch, 1);
-    assert_eq!(m.training.log.len(), 1);
-    Detector::load(&out, Arc::new(PooledColorFeatures::new())).unwrap();
-
-    // Stopped before any epoch: an error, and no model.
-    let stop = AtomicBool::new(true);
-    let e = train(
-        &data,
-        &PooledColorFeatures::new(),
-        &opts,
-        &root.path().join("none"),
-        &stop,
-    )
-    .err()
-    .unwrap();
-    assert!(format!("{e:#}").contains("before the first epoch"));
+    let e = train(&data, &bb, &opts, &root.path().join("none"), &stop)
+        .err()
+        .unwrap();
+    assert!(format!("{e:#}").contains("before the first epoch"), "{e:#}");
     assert!(!root.path().join("none").join(store::MODEL_JSON).exists());
 }

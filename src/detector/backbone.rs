@@ -1,21 +1,20 @@
-//! The frozen backbone seen through a small trait, and an EfficientNet-Lite0 implementation run by
-//! tract.
+//! The frozen backbone seen through a small trait, and its EfficientNet-Lite0 implementation
+//! (an adapter over the crate's single loader, [`crate::models::Backbone`]).
 //!
-//! The detector only needs "image in, c3/c4/c5 maps out"; keeping that behind
-//! [`FeatureExtractor`] lets the crate's shared model loader (`src/models`) plug in without the
-//! detector knowing how models are fetched, and lets tests use a cheap deterministic extractor.
+//! The detector only needs "image in, c3/c4 (and optionally c5) maps out"; keeping that behind
+//! [`FeatureExtractor`] lets tests and benchmarks of the trainable head use a cheap deterministic
+//! extractor when the model file is absent.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
 
-use anyhow::{Context, Result, anyhow, bail, ensure};
+use anyhow::{Result, ensure};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
-use tract_onnx::prelude::*;
+
+use crate::models::{self, ModelId};
 
 /// Input sides are padded to multiples of this (the c5 stride) so c3/c4/c5 nest exactly 2:1.
-pub const STRIDE: usize = 32;
+pub const STRIDE: usize = models::backbone::STRIDE;
 
 /// Which backbone produced a set of features; recorded in the model and checked on load.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -51,15 +50,19 @@ impl FeatureMap {
             data,
         })
     }
+
+    fn from_models(m: models::backbone::FeatureMap) -> Result<Self> {
+        Self::new(m.channels, m.height, m.width, m.data)
+    }
 }
 
-/// c3 (stride 8), c4 (stride 16) and c5 (stride 32) of one image, computed on the image padded
-/// right/bottom to `padded_size` (width, height).
+/// c3 (stride 8), c4 (stride 16) and, when asked for, c5 (stride 32) of one image, computed on
+/// the image padded right/bottom to `padded_size` (width, height).
 #[derive(Clone, Debug)]
 pub struct FeatureMaps {
     pub c3: FeatureMap,
     pub c4: FeatureMap,
-    pub c5: FeatureMap,
+    pub c5: Option<FeatureMap>,
     pub image_size: (u32, u32),
     pub padded_size: (u32, u32),
 }
@@ -68,11 +71,14 @@ impl FeatureMaps {
     /// Checks that the maps nest as strides 8/16/32 of the padded size.
     pub fn validate(&self, info: &BackboneInfo) -> Result<()> {
         let (pw, ph) = (self.padded_size.0 as usize, self.padded_size.1 as usize);
-        for (name, m, stride, ch) in [
+        let mut levels = vec![
             ("c3", &self.c3, 8, info.c3_channels),
             ("c4", &self.c4, 16, info.c4_channels),
-            ("c5", &self.c5, 32, info.c5_channels),
-        ] {
+        ];
+        if let Some(c5) = &self.c5 {
+            levels.push(("c5", c5, 32, info.c5_channels));
+        }
+        for (name, m, stride, ch) in levels {
             ensure!(
                 m.height * stride == ph && m.width * stride == pw && m.channels == ch,
                 "backbone {}: {name} is {}×{}×{}, expected {ch}×{}×{} for a {pw}×{ph} input",
@@ -91,7 +97,8 @@ impl FeatureMaps {
 /// A frozen image → multi-scale feature function.
 pub trait FeatureExtractor: Send + Sync {
     fn info(&self) -> &BackboneInfo;
-    fn extract(&self, img: &RgbImage) -> Result<FeatureMaps>;
+    /// c3 and c4, plus c5 when `with_c5` (heads that do not read c5 skip its cost).
+    fn extract(&self, img: &RgbImage, with_c5: bool) -> Result<FeatureMaps>;
 }
 
 /// Padded input size for an image: each side rounded up to a multiple of [`STRIDE`].
@@ -100,20 +107,13 @@ pub fn padded_size(w: u32, h: u32) -> (u32, u32) {
     (w.div_ceil(s) * s, h.div_ceil(s) * s)
 }
 
-type Plan = Arc<TypedRunnableModel>;
-
-/// EfficientNet-Lite0 (ONNX with outputs `c3`, `c4`, `c5`; input `(x − 127) / 128` RGB NCHW),
-/// one optimised tract plan per input size.
-pub struct TractBackbone {
-    path: PathBuf,
+/// EfficientNet-Lite0 through [`models::Backbone`] (one tract plan per input size and cut).
+pub struct EffNetBackbone {
+    inner: models::Backbone,
     info: BackboneInfo,
-    plans: Mutex<HashMap<(usize, usize), Plan>>,
 }
 
-/// File name of the EfficientNet-Lite0 ONNX inside the model cache.
-pub const EFFNET_CACHE_PATH: &str = "efficientnet_lite0/efficientnet_lite0.onnx";
-
-impl TractBackbone {
+impl EffNetBackbone {
     /// Load the ONNX at `path`; its SHA-256 identifies the backbone in trained models.
     pub fn from_file(path: &Path) -> Result<Self> {
         ensure!(
@@ -123,7 +123,7 @@ impl TractBackbone {
         );
         let sha256 = crate::util::sha256_file(path)?;
         Ok(Self {
-            path: path.to_path_buf(),
+            inner: models::Backbone::from_file(path)?,
             info: BackboneInfo {
                 name: "efficientnet_lite0".into(),
                 sha256,
@@ -131,115 +131,53 @@ impl TractBackbone {
                 c4_channels: 112,
                 c5_channels: 1280,
             },
-            plans: Mutex::new(HashMap::new()),
         })
     }
 
-    /// `explicit`, else `$SHOWTELL_BACKBONE`, else the model cache (`$SHOWTELL_MODELS`, default
-    /// `~/.cache/showtell/models`).
+    /// `explicit`, else the crate's model cache ([`models::ensure`], which fetches and
+    /// converts the model on a fresh machine).
     pub fn locate(explicit: Option<&Path>) -> Result<PathBuf> {
-        if let Some(p) = explicit {
-            return Ok(p.to_path_buf());
+        match explicit {
+            Some(p) => Ok(p.to_path_buf()),
+            None => models::ensure(&[ModelId::EfficientNetLite0])?.onnx(ModelId::EfficientNetLite0),
         }
-        if let Some(p) = std::env::var_os("SHOWTELL_BACKBONE") {
-            return Ok(PathBuf::from(p));
-        }
-        let cache = match std::env::var_os("SHOWTELL_MODELS") {
-            Some(p) => PathBuf::from(p),
-            None => {
-                let home = std::env::var_os("HOME")
-                    .context("neither SHOWTELL_MODELS nor HOME is set: cannot find the backbone")?;
-                PathBuf::from(home).join(".cache/showtell/models")
-            }
-        };
-        Ok(cache.join(EFFNET_CACHE_PATH))
+    }
+
+    /// [`Self::locate`] then [`Self::from_file`].
+    pub fn load(explicit: Option<&Path>) -> Result<Self> {
+        Self::from_file(&Self::locate(explicit)?)
     }
 
     /// Use `n` threads for tract's matrix products (process-wide setting).
     pub fn set_threads(n: usize) {
-        use tract_linalg::multithread::{Executor, set_default_executor};
-        if n <= 1 {
-            set_default_executor(Executor::SingleThread);
-        } else {
-            set_default_executor(Executor::multithread(n));
-        }
-    }
-
-    fn plan(&self, h: usize, w: usize) -> Result<Plan> {
-        let mut plans = self
-            .plans
-            .lock()
-            .map_err(|_| anyhow!("backbone plan cache poisoned"))?;
-        if let Some(p) = plans.get(&(h, w)) {
-            return Ok(p.clone());
-        }
-        let err = |e: TractError| anyhow!("{e:?}");
-        let plan = tract_onnx::onnx()
-            .model_for_path(&self.path)
-            .map_err(err)
-            .and_then(|m| {
-                m.with_input_fact(0, f32::fact([1, 3, h, w]).into())
-                    .map_err(err)
-            })
-            .and_then(|m| m.with_outputs_by_name(["c3", "c4", "c5"]).map_err(err))
-            .and_then(|m| m.into_optimized().map_err(err))
-            .and_then(|m| m.into_runnable().map_err(err))
-            .with_context(|| format!("preparing backbone {} for {w}×{h}", self.path.display()))?;
-        if plans.len() >= 4 {
-            plans.clear();
-        }
-        plans.insert((h, w), plan.clone());
-        Ok(plan)
+        models::runtime::set_threads(n);
     }
 }
 
-impl FeatureExtractor for TractBackbone {
+impl FeatureExtractor for EffNetBackbone {
     fn info(&self) -> &BackboneInfo {
         &self.info
     }
 
-    fn extract(&self, img: &RgbImage) -> Result<FeatureMaps> {
-        let (w, h) = (img.width(), img.height());
-        ensure!(w > 0 && h > 0, "empty image");
-        let (pw, ph) = padded_size(w, h);
-        let (pwu, phu) = (pw as usize, ph as usize);
-        let plane = pwu * phu;
-        let mut data = vec![0f32; 3 * plane];
-        for (x, y, p) in img.enumerate_pixels() {
-            let i = y as usize * pwu + x as usize;
-            for c in 0..3 {
-                data[c * plane + i] = (p.0[c] as f32 - 127.0) / 128.0;
+    fn extract(&self, img: &RgbImage, with_c5: bool) -> Result<FeatureMaps> {
+        let f = if with_c5 {
+            let f = self.inner.features(img)?;
+            FeatureMaps {
+                c3: FeatureMap::from_models(f.c3)?,
+                c4: FeatureMap::from_models(f.c4)?,
+                c5: Some(FeatureMap::from_models(f.c5)?),
+                image_size: f.image_size,
+                padded_size: f.padded_size,
             }
-        }
-        let input = Tensor::from_shape(&[1, 3, phu, pwu], &data).map_err(|e| anyhow!("{e:?}"))?;
-        let plan = self.plan(phu, pwu)?;
-        let outs = plan
-            .run(tvec![input.into_tvalue()])
-            .map_err(|e| anyhow!("{e:?}"))
-            .context("running the backbone")?;
-        let mut maps = Vec::with_capacity(3);
-        for (name, t) in ["c3", "c4", "c5"].iter().zip(outs.iter()) {
-            let s = t.shape();
-            if s.len() != 4 || s[0] != 1 {
-                bail!("backbone output {name} has shape {s:?}, expected [1, C, H, W]");
+        } else {
+            let f = self.inner.features_c4(img)?;
+            FeatureMaps {
+                c3: FeatureMap::from_models(f.c3)?,
+                c4: FeatureMap::from_models(f.c4)?,
+                c5: None,
+                image_size: f.image_size,
+                padded_size: f.padded_size,
             }
-            let plain = t
-                .try_as_plain_ram()
-                .map_err(|e| anyhow!("backbone output {name} is not in memory: {e:?}"))?;
-            let v = plain
-                .as_slice::<f32>()
-                .map_err(|e| anyhow!("backbone output {name} is not f32: {e:?}"))?;
-            maps.push(FeatureMap::new(s[1], s[2], s[3], v.to_vec())?);
-        }
-        let [c3, c4, c5]: [FeatureMap; 3] = maps
-            .try_into()
-            .map_err(|_| anyhow!("backbone returned fewer than 3 outputs"))?;
-        let f = FeatureMaps {
-            c3,
-            c4,
-            c5,
-            image_size: (w, h),
-            padded_size: (pw, ph),
         };
         f.validate(&self.info)?;
         Ok(f)
@@ -282,7 +220,7 @@ impl FeatureExtractor for PooledColorFeatures {
         &self.info
     }
 
-    fn extract(&self, img: &RgbImage) -> Result<FeatureMaps> {
+    fn extract(&self, img: &RgbImage, with_c5: bool) -> Result<FeatureMaps> {
         let (w, h) = (img.width(), img.height());
         ensure!(w > 0 && h > 0, "empty image");
         let (pw, ph) = padded_size(w, h);
@@ -326,7 +264,11 @@ impl FeatureExtractor for PooledColorFeatures {
         Ok(FeatureMaps {
             c3: pool(8, Self::C3)?,
             c4: pool(16, Self::C4)?,
-            c5: pool(32, Self::C5)?,
+            c5: if with_c5 {
+                Some(pool(32, Self::C5)?)
+            } else {
+                None
+            },
             image_size: (w, h),
             padded_size: (pw, ph),
         })

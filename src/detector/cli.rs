@@ -9,8 +9,8 @@ use clap::Args;
 use serde::Serialize;
 
 use super::augment::AugmentParams;
-use super::backbone::{FeatureExtractor, TractBackbone};
-use super::data::{CocoFile, Dataset};
+use super::backbone::{EffNetBackbone, FeatureExtractor};
+use super::data::{Dataset, ImageRef, annotation_file, load_images};
 use super::train::{TrainOptions, train};
 use super::{Detection, Detector};
 use crate::primitives::draw::{contact_sheet, draw_labeled_box, palette};
@@ -48,7 +48,26 @@ pub struct TrainArgs {
     /// Channels of the thin map RoIs are pooled from (default 64).
     #[arg(long)]
     pub roi_channels: Option<usize>,
-    /// EfficientNet-Lite0 ONNX (default: $SHOWTELL_BACKBONE, else the model cache).
+    /// Augmented copies of each training image whose features are computed once (with
+    /// augmentation on); training draws among them and the original.
+    #[arg(long, default_value_t = 3)]
+    pub aug_variants: usize,
+    /// Let the neck read the backbone's c5 map too (slower: the backbone is then not cut at c4).
+    #[arg(long)]
+    pub with_c5: bool,
+    /// Width of the box head's two FC layers (default 256).
+    #[arg(long)]
+    pub fc_dim: Option<usize>,
+    /// RoIAlign output side in bins (default 7).
+    #[arg(long)]
+    pub roi_size: Option<usize>,
+    /// Fraction of positives among the RoIs sampled per image (default 0.25).
+    #[arg(long)]
+    pub roi_positive_fraction: Option<f32>,
+    /// Decay the learning rate to 0 along a cosine over the run (default: constant, as the paper).
+    #[arg(long)]
+    pub cosine_lr: bool,
+    /// EfficientNet-Lite0 ONNX (default: the model cache, fetched on first use).
     #[arg(long)]
     pub backbone: Option<PathBuf>,
     /// Threads for the backbone (default: all cores).
@@ -61,7 +80,8 @@ pub struct DetectArgs {
     /// Model directory written by `showtell train`.
     #[arg(long)]
     pub model: PathBuf,
-    /// An image, a folder of images (JPEG/PNG, by name), or a COCO JSON whose images to run on.
+    /// An image, a folder of images (JPEG/PNG, by name), an MP4/MOV video, or a COCO JSON (or
+    /// dataset directory) whose images to run on.
     pub input: PathBuf,
     /// Results JSON (COCO results with labels, xyxy boxes and frame indices).
     #[arg(long, default_value = "detections.json")]
@@ -93,10 +113,9 @@ fn threads(n: Option<usize>) -> usize {
     n.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
-fn load_backbone(path: Option<&Path>, threads: usize) -> Result<Arc<TractBackbone>> {
-    let p = TractBackbone::locate(path)?;
-    TractBackbone::set_threads(threads);
-    Ok(Arc::new(TractBackbone::from_file(&p)?))
+fn load_backbone(path: Option<&Path>, threads: usize) -> Result<Arc<EffNetBackbone>> {
+    EffNetBackbone::set_threads(threads);
+    Ok(Arc::new(EffNetBackbone::load(path)?))
 }
 
 pub fn run_train(a: TrainArgs) -> Result<()> {
@@ -116,6 +135,12 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         val_fraction: a.val_fraction,
         val_segments: a.val_segments,
         roi_channels: a.roi_channels,
+        aug_variants: a.aug_variants,
+        use_c5: a.with_c5,
+        fc_dim: a.fc_dim,
+        roi_size: a.roi_size,
+        roi_positive_fraction: a.roi_positive_fraction,
+        cosine_lr: a.cosine_lr,
     };
     static STOP: AtomicBool = AtomicBool::new(false);
     ctrlc::set_handler(|| {
@@ -159,9 +184,12 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         report.feature_seconds,
         report.train_seconds,
         if opts.augment.is_some() {
-            " (augmented images' features computed inside training)"
+            format!(
+                " (features include {} augmented copies per training image)",
+                opts.aug_variants
+            )
         } else {
-            ""
+            String::new()
         }
     );
     if report.interrupted {
@@ -178,8 +206,8 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
 /// One entry of the results file: COCO's result fields plus what a robot needs.
 #[derive(Serialize)]
 struct ResultEntry {
-    image_id: u64,
-    category_id: u64,
+    image_id: i64,
+    category_id: i64,
     /// COCO `[x, y, w, h]`.
     bbox: [f32; 4],
     score: f32,
@@ -192,22 +220,26 @@ struct ResultEntry {
 }
 
 struct InputFrame {
-    path: PathBuf,
+    /// Image file, or `video#NNNNN`.
+    name: String,
     /// Unique overlay file name (COCO datasets reuse frame names across scenes).
     overlay_name: String,
-    image_id: u64,
+    image_id: i64,
     frame_index: usize,
     timestamp: Option<f64>,
 }
 
+type FrameIter = Box<dyn Iterator<Item = Result<(InputFrame, image::RgbImage)>>>;
+
 fn is_image(p: &Path) -> bool {
-    matches!(
-        p.extension()
-            .and_then(|e| e.to_str())
-            .map(str::to_ascii_lowercase)
-            .as_deref(),
-        Some("jpg" | "jpeg" | "png")
-    )
+    matches!(extension(p).as_str(), "jpg" | "jpeg" | "png")
+}
+
+fn extension(p: &Path) -> String {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .unwrap_or_default()
 }
 
 fn overlay_name(path: &Path, index: usize) -> String {
@@ -215,9 +247,19 @@ fn overlay_name(path: &Path, index: usize) -> String {
     format!("{}.jpg", stem.unwrap_or_else(|| index.to_string()))
 }
 
-fn list_inputs(input: &Path, fps: Option<f64>) -> Result<Vec<InputFrame>> {
-    let ts = |i: usize| fps.map(|f| i as f64 / f);
-    if input.is_dir() {
+fn read_image(p: &Path) -> Result<image::RgbImage> {
+    Ok(image::open(p)
+        .with_context(|| format!("reading {}", p.display()))?
+        .to_rgb8())
+}
+
+/// The frames to run on and their count; images are decoded as they are consumed (a COCO
+/// dataset's video frames are decoded up front, each video once).
+fn list_inputs(input: &Path, fps: Option<f64>) -> Result<(usize, FrameIter)> {
+    let ts = move |i: usize| fps.map(|f| i as f64 / f);
+    let is_coco = input.is_file() && extension(input) == "json"
+        || input.is_dir() && annotation_file(input).is_ok();
+    if input.is_dir() && !is_coco {
         let mut files: Vec<PathBuf> = std::fs::read_dir(input)
             .with_context(|| format!("listing {}", input.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
@@ -226,66 +268,102 @@ fn list_inputs(input: &Path, fps: Option<f64>) -> Result<Vec<InputFrame>> {
         files.sort();
         ensure!(
             !files.is_empty(),
-            "{}: no JPEG or PNG files",
+            "{}: no JPEG or PNG files (and no COCO annotation file)",
             input.display()
         );
-        return Ok(files
-            .into_iter()
-            .enumerate()
-            .map(|(i, path)| InputFrame {
+        let n = files.len();
+        let it = files.into_iter().enumerate().map(move |(i, path)| {
+            let img = read_image(&path)?;
+            let f = InputFrame {
                 overlay_name: overlay_name(&path, i),
-                path,
-                image_id: i as u64,
+                name: path.display().to_string(),
+                image_id: i as i64,
                 frame_index: i,
                 timestamp: ts(i),
-            })
-            .collect());
+            };
+            Ok((f, img))
+        });
+        return Ok((n, Box::new(it)));
     }
-    ensure!(input.is_file(), "{} not found", input.display());
-    let ext = input
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase)
-        .unwrap_or_default();
-    match ext.as_str() {
-        "json" => {
-            let coco: CocoFile = util::read_json(input)?;
-            let root = input.parent().unwrap_or(Path::new("."));
-            let mut images = coco.images;
-            images.sort_by_key(|im| (im.frame_index.unwrap_or(usize::MAX), im.id));
-            Ok(images
-                .into_iter()
-                .enumerate()
-                .map(|(i, im)| InputFrame {
-                    overlay_name: format!(
-                        "{}.jpg",
-                        Path::new(&im.file_name)
-                            .with_extension("")
-                            .to_string_lossy()
-                            .replace(['/', '\\'], "_")
-                    ),
-                    path: root.join(&im.file_name),
-                    image_id: im.id,
-                    frame_index: im.frame_index.unwrap_or(i),
-                    timestamp: im.timestamp.or(ts(im.frame_index.unwrap_or(i))),
-                })
-                .collect())
+    ensure!(
+        input.exists(),
+        "{} not found (expected an image, a folder, a video or a COCO JSON)",
+        input.display()
+    );
+    if is_coco {
+        let ann = annotation_file(input)?;
+        let gt = crate::coco::CocoGt::load(&ann)?;
+        let root = ann.parent().unwrap_or(Path::new("."));
+        let mut images = gt.images;
+        images.sort_by_key(|im| (im.frame_index.unwrap_or(usize::MAX), im.id));
+        let mut frames = Vec::with_capacity(images.len());
+        let mut refs = Vec::with_capacity(images.len());
+        for (i, im) in images.into_iter().enumerate() {
+            let name = im.file_name.with_context(|| {
+                format!("{}: image id {} has no file_name", ann.display(), im.id)
+            })?;
+            refs.push(ImageRef::parse(root, &name)?);
+            let frame_index = im.frame_index.unwrap_or(i);
+            frames.push(InputFrame {
+                overlay_name: format!("{}.jpg", name.replace(['/', '\\', '#', '.'], "_")),
+                name,
+                image_id: im.id,
+                frame_index,
+                timestamp: ts(frame_index),
+            });
         }
-        "jpg" | "jpeg" | "png" => Ok(vec![InputFrame {
-            overlay_name: overlay_name(input, 0),
-            path: input.to_path_buf(),
-            image_id: 0,
-            frame_index: 0,
-            timestamp: ts(0),
-        }]),
-        "mp4" | "mov" | "m4v" => bail!(
-            "{}: video input is not wired in yet (src/video); decode it to a frame folder and pass that",
-            input.display()
-        ),
-        _ => bail!(
-            "{}: unsupported input (expected an image, a folder of images, or a COCO JSON)",
-            input.display()
-        ),
+        let n = frames.len();
+        let it: FrameIter = if refs.iter().all(|r| matches!(r, ImageRef::File(_))) {
+            Box::new(frames.into_iter().zip(refs).map(|(f, r)| match r {
+                ImageRef::File(p) => Ok((f, read_image(&p)?)),
+                ImageRef::VideoFrame { .. } => bail!("internal: video frame in a file list"),
+            }))
+        } else {
+            let imgs = load_images(&refs)?;
+            Box::new(frames.into_iter().zip(imgs).map(Ok))
+        };
+        return Ok((n, it));
+    }
+    match extension(input).as_str() {
+        "jpg" | "jpeg" | "png" => {
+            let f = InputFrame {
+                overlay_name: overlay_name(input, 0),
+                name: input.display().to_string(),
+                image_id: 0,
+                frame_index: 0,
+                timestamp: ts(0),
+            };
+            Ok((
+                1,
+                Box::new(std::iter::once(read_image(input).map(|i| (f, i)))),
+            ))
+        }
+        _ => {
+            let opts = crate::video::SourceOptions {
+                folder_fps: fps,
+                ..Default::default()
+            };
+            let src = crate::video::open(input, &opts)
+                .with_context(|| format!("opening {} as a video", input.display()))?;
+            let n = src.info().selected.len();
+            let stem = input
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let path = input.display().to_string();
+            let it = src.map(move |fr| {
+                let fr = fr.with_context(|| format!("decoding {path}"))?;
+                let f = InputFrame {
+                    name: format!("{path}#{:05}", fr.index),
+                    overlay_name: format!("{stem}_{:05}.jpg", fr.index),
+                    image_id: fr.index as i64,
+                    frame_index: fr.index,
+                    timestamp: Some(fr.timestamp),
+                };
+                Ok((f, fr.image))
+            });
+            Ok((n, Box::new(it)))
+        }
     }
 }
 
@@ -306,24 +384,19 @@ pub fn run_detect(a: DetectArgs) -> Result<()> {
     if let Some(v) = a.max_detections {
         det.params.max_detections = v;
     }
-    let frames = list_inputs(&a.input, a.fps)?;
-    let pb = util::progress(frames.len() as u64, "detect");
+    let (count, frames) = list_inputs(&a.input, a.fps)?;
+    let pb = util::progress(count as u64, "detect");
     let mut results = Vec::new();
     let mut total = std::time::Duration::ZERO;
-    let sheet_every = frames.len().div_ceil(12).max(1);
+    let sheet_every = count.div_ceil(12).max(1);
     let mut tiles = Vec::new();
-    for (k, f) in frames.iter().enumerate() {
-        let img = image::open(&f.path)
-            .with_context(|| format!("reading {}", f.path.display()))?
-            .to_rgb8();
+    let mut n_frames = 0usize;
+    for (k, fr) in frames.enumerate() {
+        let (f, img) = fr?;
         let t = std::time::Instant::now();
         let (dets, _) = det.detect_timed(&img)?;
         total += t.elapsed();
-        let name = f
-            .path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
+        n_frames += 1;
         let want_tile = a.sheet.is_some() && k % sheet_every == 0;
         if a.overlay.is_some() || want_tile {
             let mut canvas = img.clone();
@@ -344,7 +417,7 @@ pub fn run_detect(a: DetectArgs) -> Result<()> {
                 label: d.label,
                 class: d.class,
                 bbox_xyxy: [d.bbox.x0, d.bbox.y0, d.bbox.x1, d.bbox.y1],
-                file_name: name.clone(),
+                file_name: f.name.clone(),
                 frame_index: f.frame_index,
                 timestamp: f.timestamp,
             });
@@ -359,8 +432,8 @@ pub fn run_detect(a: DetectArgs) -> Result<()> {
     eprintln!(
         "{} detections on {} frames ({:.1} ms per frame) → {}",
         results.len(),
-        frames.len(),
-        total.as_secs_f64() * 1e3 / frames.len().max(1) as f64,
+        n_frames,
+        total.as_secs_f64() * 1e3 / n_frames.max(1) as f64,
         a.out.display()
     );
     Ok(())

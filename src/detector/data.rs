@@ -1,68 +1,111 @@
-//! COCO-format training datasets: loading, validation and the time-contiguous train/val split.
-//!
-//! Own serde types for the subset of COCO the detector reads (plus the optional `frame_index`
-//! that showtell's datasets carry), so that a malformed file fails here with the file, the entry
-//! and the field named, rather than deep inside training.
+//! COCO-format training datasets: loading (through [`crate::coco`]), frame images (files or
+//! `video.mp4#NNNNN` frames of a video, as `showtell synth` writes them), and the
+//! time-contiguous train/val split.
 
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail, ensure};
+use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
+use crate::coco::{CocoGt, CocoImage};
 use crate::primitives::BBox;
-
-#[derive(Clone, Debug, Deserialize)]
-pub struct CocoFile {
-    pub images: Vec<CocoImage>,
-    #[serde(default)]
-    pub annotations: Vec<CocoAnnotation>,
-    pub categories: Vec<CocoCategory>,
-}
-
-#[derive(Clone, Debug, Deserialize)]
-pub struct CocoImage {
-    pub id: u64,
-    pub file_name: String,
-    pub width: u32,
-    pub height: u32,
-    #[serde(default)]
-    pub frame_index: Option<usize>,
-    #[serde(default)]
-    pub timestamp: Option<f64>,
-}
-
-#[derive(Clone, Debug, Deserialize)]
-pub struct CocoAnnotation {
-    #[serde(default)]
-    pub id: Option<u64>,
-    pub image_id: u64,
-    pub category_id: u64,
-    /// `[x, y, w, h]` in pixels.
-    pub bbox: [f64; 4],
-    #[serde(default)]
-    pub iscrowd: u8,
-}
-
-#[derive(Clone, Debug, Deserialize)]
-pub struct CocoCategory {
-    pub id: u64,
-    pub name: String,
-}
 
 /// A detector class: the dataset's category, in category-id order (= first-grasp order).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ClassInfo {
     /// COCO category id, reported back in detections.
-    pub id: u64,
+    pub id: i64,
     pub name: String,
+}
+
+/// Where a COCO image's pixels are: an image file, or frame `index` (display order) of a video.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ImageRef {
+    File(PathBuf),
+    VideoFrame { video: PathBuf, index: usize },
+}
+
+impl ImageRef {
+    /// `file_name` relative to `root`; `name.mp4#00012` (also `.mov`, `.m4v`) is a video frame.
+    pub fn parse(root: &Path, file_name: &str) -> Result<Self> {
+        if let Some((video, frame)) = file_name.rsplit_once('#') {
+            let is_video = Path::new(video)
+                .extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "mp4" | "mov" | "m4v"));
+            if is_video {
+                let index = frame.parse::<usize>().with_context(|| {
+                    format!("file_name {file_name:?}: frame number after `#` is not an integer")
+                })?;
+                return Ok(Self::VideoFrame {
+                    video: root.join(video),
+                    index,
+                });
+            }
+        }
+        Ok(Self::File(root.join(file_name)))
+    }
+
+    pub fn display(&self) -> String {
+        match self {
+            Self::File(p) => p.display().to_string(),
+            Self::VideoFrame { video, index } => format!("{}#{index:05}", video.display()),
+        }
+    }
+}
+
+/// Decode the images `refs` point at, in the given order; each video is opened and decoded once.
+pub fn load_images(refs: &[ImageRef]) -> Result<Vec<RgbImage>> {
+    let mut out: Vec<Option<RgbImage>> = (0..refs.len()).map(|_| None).collect();
+    let mut wanted: BTreeMap<&Path, HashMap<usize, Vec<usize>>> = BTreeMap::new();
+    for (k, r) in refs.iter().enumerate() {
+        match r {
+            ImageRef::File(p) => {
+                out[k] = Some(
+                    image::open(p)
+                        .with_context(|| format!("reading image {}", p.display()))?
+                        .to_rgb8(),
+                );
+            }
+            ImageRef::VideoFrame { video, index } => wanted
+                .entry(video.as_path())
+                .or_default()
+                .entry(*index)
+                .or_default()
+                .push(k),
+        }
+    }
+    for (video, frames) in wanted {
+        let last = frames.keys().copied().max().unwrap_or(0);
+        let src = crate::video::open(video, &crate::video::SourceOptions::default())
+            .with_context(|| format!("opening video {}", video.display()))?;
+        for f in src {
+            let f = f.with_context(|| format!("decoding {}", video.display()))?;
+            if let Some(ks) = frames.get(&f.index) {
+                for &k in ks {
+                    out[k] = Some(f.image.clone());
+                }
+            }
+            if f.index >= last {
+                break;
+            }
+        }
+    }
+    out.into_iter()
+        .zip(refs)
+        .map(|(img, r)| {
+            img.with_context(|| format!("{}: frame not found in the video", r.display()))
+        })
+        .collect()
 }
 
 /// One training image with its boxes; `labels[i]` indexes [`Dataset::classes`].
 #[derive(Clone, Debug)]
 pub struct Item {
-    pub image_id: u64,
-    pub path: PathBuf,
+    pub image_id: i64,
+    pub image: ImageRef,
     pub width: u32,
     pub height: u32,
     /// Position in time (the `frame_index`, else the order of image ids).
@@ -80,6 +123,8 @@ pub struct Dataset {
     pub classes: Vec<ClassInfo>,
     /// Items in time order.
     pub items: Vec<Item>,
+    /// The ground truth as loaded (validation is scored against it with [`crate::eval`]).
+    pub gt: CocoGt,
 }
 
 /// Annotation file names looked for inside a dataset directory, in order.
@@ -89,46 +134,56 @@ pub const ANNOTATION_FILES: [&str; 3] = ["annotations.json", "coco_gt.json", "co
 /// them and their regression targets would be extreme.
 pub const MIN_BOX_SIDE: f32 = 1.0;
 
+/// The annotation file of a dataset directory (or `path` itself when it is a file).
+pub fn annotation_file(path: &Path) -> Result<PathBuf> {
+    if !path.is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    ANNOTATION_FILES
+        .iter()
+        .map(|f| path.join(f))
+        .find(|p| p.is_file())
+        .with_context(|| {
+            format!(
+                "dataset {}: no annotation file (looked for {})",
+                path.display(),
+                ANNOTATION_FILES.join(", ")
+            )
+        })
+}
+
+fn image_size(at: &str, i: usize, im: &CocoImage) -> Result<(u32, u32)> {
+    match (im.width, im.height) {
+        (Some(w), Some(h)) if w > 0 && h > 0 => Ok((w, h)),
+        (w, h) => bail!(
+            "{at}: images[{i}] (id {}): width and height must be positive, got {w:?}×{h:?}",
+            im.id
+        ),
+    }
+}
+
 impl Dataset {
     /// Load from a directory holding one of [`ANNOTATION_FILES`] (or from the JSON file itself);
     /// image paths are relative to the annotation file's directory.
     pub fn load(path: &Path) -> Result<Self> {
-        let ann = if path.is_dir() {
-            ANNOTATION_FILES
-                .iter()
-                .map(|f| path.join(f))
-                .find(|p| p.is_file())
-                .with_context(|| {
-                    format!(
-                        "dataset {}: no annotation file (looked for {})",
-                        path.display(),
-                        ANNOTATION_FILES.join(", ")
-                    )
-                })?
-        } else {
-            path.to_path_buf()
-        };
+        let ann = annotation_file(path)?;
         let root = ann
             .parent()
             .map(Path::to_path_buf)
             .unwrap_or_else(|| PathBuf::from("."));
-        let coco: CocoFile = crate::util::read_json(&ann)?;
+        let gt = CocoGt::load(&ann)?;
         let sha = crate::util::sha256_file(&ann)?;
-        Self::from_coco(coco, &root, &ann, sha)
+        Self::from_coco(gt, &root, &ann, sha)
     }
 
-    fn from_coco(coco: CocoFile, root: &Path, ann: &Path, sha: String) -> Result<Self> {
-        let at = ann.display();
-        ensure!(!coco.images.is_empty(), "{at}: `images` is empty");
-        ensure!(!coco.categories.is_empty(), "{at}: `categories` is empty");
-        let mut cats = coco.categories.clone();
+    fn from_coco(gt: CocoGt, root: &Path, ann: &Path, sha: String) -> Result<Self> {
+        let at = ann.display().to_string();
+        ensure!(!gt.images.is_empty(), "{at}: `images` is empty");
+        ensure!(!gt.categories.is_empty(), "{at}: `categories` is empty");
+        let mut cats = gt.categories.clone();
         cats.sort_by_key(|c| c.id);
-        let mut class_of = HashMap::new();
-        for (k, c) in cats.iter().enumerate() {
-            if class_of.insert(c.id, k).is_some() {
-                bail!("{at}: category id {} appears twice in `categories`", c.id);
-            }
-        }
+        let class_of: HashMap<i64, usize> =
+            cats.iter().enumerate().map(|(k, c)| (c.id, k)).collect();
         let classes: Vec<ClassInfo> = cats
             .iter()
             .map(|c| ClassInfo {
@@ -136,66 +191,44 @@ impl Dataset {
                 name: c.name.clone(),
             })
             .collect();
-        let mut by_id: BTreeMap<u64, usize> = BTreeMap::new();
-        let mut items = Vec::with_capacity(coco.images.len());
-        let mut names = HashSet::new();
-        for (i, im) in coco.images.iter().enumerate() {
-            ensure!(
-                im.width > 0 && im.height > 0,
-                "{at}: images[{i}] (id {}) has size {}×{}",
-                im.id,
-                im.width,
-                im.height
-            );
-            ensure!(
-                by_id.insert(im.id, i).is_none(),
-                "{at}: image id {} appears twice in `images`",
-                im.id
-            );
-            ensure!(
-                names.insert(im.file_name.clone()),
-                "{at}: file_name {} appears twice in `images`",
-                im.file_name
-            );
+        let mut by_id: HashMap<i64, usize> = HashMap::new();
+        let mut items = Vec::with_capacity(gt.images.len());
+        let mut names = HashMap::new();
+        for (i, im) in gt.images.iter().enumerate() {
+            let (width, height) = image_size(&at, i, im)?;
+            let name = im
+                .file_name
+                .as_deref()
+                .with_context(|| format!("{at}: images[{i}] (id {}) has no `file_name`", im.id))?;
+            if let Some(j) = names.insert(name.to_string(), i) {
+                bail!("{at}: images[{i}]: file_name {name} also used by images[{j}]");
+            }
+            by_id.insert(im.id, i);
             items.push(Item {
                 image_id: im.id,
-                path: root.join(&im.file_name),
-                width: im.width,
-                height: im.height,
+                image: ImageRef::parse(root, name).with_context(|| format!("{at}: images[{i}]"))?,
+                width,
+                height,
                 frame_index: im.frame_index.unwrap_or(usize::MAX),
                 boxes: Vec::new(),
                 labels: Vec::new(),
             });
         }
-        for (j, a) in coco.annotations.iter().enumerate() {
-            let what = || format!("{at}: annotations[{j}] (id {:?})", a.id);
-            let &i = by_id.get(&a.image_id).with_context(|| {
-                format!("{}: image_id {} is not in `images`", what(), a.image_id)
-            })?;
-            let &k = class_of.get(&a.category_id).with_context(|| {
-                format!(
-                    "{}: category_id {} is not in `categories`",
-                    what(),
-                    a.category_id
-                )
-            })?;
-            let [x, y, w, h] = a.bbox;
-            ensure!(
-                [x, y, w, h].iter().all(|v| v.is_finite()) && w >= 0.0 && h >= 0.0,
-                "{}: bbox {:?} is not a finite [x, y, w, h] with w, h ≥ 0",
-                what(),
-                a.bbox
-            );
+        // `CocoGt::validate` has checked that every annotation names a listed image and
+        // category and has a finite, non-negative box.
+        for (j, a) in gt.annotations.iter().enumerate() {
+            let (Some(&i), Some(&k)) = (by_id.get(&a.image_id), class_of.get(&a.category_id))
+            else {
+                bail!("{at}: annotations[{j}] refers to an unknown image or category");
+            };
             if a.iscrowd != 0 {
                 continue;
             }
             let it = &mut items[i];
-            let b = BBox::from_xywh(x as f32, y as f32, w as f32, h as f32)
-                .clamp(it.width as f32, it.height as f32);
+            let b = a.bbox().clamp(it.width as f32, it.height as f32);
             if b.width() < MIN_BOX_SIDE || b.height() < MIN_BOX_SIDE {
                 tracing::debug!(
-                    "{}: box {:?} too small after clipping, skipped",
-                    what(),
+                    "{at}: annotations[{j}]: box {:?} too small after clipping, skipped",
                     a.bbox
                 );
                 continue;
@@ -218,32 +251,35 @@ impl Dataset {
             annotations_sha256: sha,
             classes,
             items,
+            gt,
         })
     }
 
     /// Parse from JSON text (for tests and in-memory datasets).
     pub fn from_json_str(json: &str, root: &Path) -> Result<Self> {
-        let coco: CocoFile = serde_json::from_str(json).context("parsing COCO JSON")?;
+        let gt: CocoGt = serde_json::from_str(json).context("parsing COCO JSON")?;
+        gt.validate().context("invalid COCO ground truth")?;
         let ann = root.join("annotations.json");
-        Self::from_coco(coco, root, &ann, crate::util::sha256_bytes(json.as_bytes()))
+        Self::from_coco(gt, root, &ann, crate::util::sha256_bytes(json.as_bytes()))
     }
 
-    /// Load an item's image as RGB8, checking its size against the annotation.
-    pub fn load_image(&self, item: &Item) -> Result<image::RgbImage> {
-        let img = image::open(&item.path)
-            .with_context(|| format!("reading image {}", item.path.display()))?
-            .to_rgb8();
-        ensure!(
-            img.width() == item.width && img.height() == item.height,
-            "{} is {}×{} but {} says {}×{}",
-            item.path.display(),
-            img.width(),
-            img.height(),
-            self.annotations_path.display(),
-            item.width,
-            item.height
-        );
-        Ok(img)
+    /// Decode every item's image (in item order), checking sizes against the annotation.
+    pub fn load_images(&self) -> Result<Vec<RgbImage>> {
+        let refs: Vec<ImageRef> = self.items.iter().map(|it| it.image.clone()).collect();
+        let images = load_images(&refs)?;
+        for (img, item) in images.iter().zip(&self.items) {
+            ensure!(
+                img.width() == item.width && img.height() == item.height,
+                "{} is {}×{} but {} says {}×{}",
+                item.image.display(),
+                img.width(),
+                img.height(),
+                self.annotations_path.display(),
+                item.width,
+                item.height
+            );
+        }
+        Ok(images)
     }
 }
 
@@ -294,7 +330,7 @@ mod tests {
     fn malformed_datasets_fail_with_the_field() {
         let root = Path::new("/tmp");
         let ok = r#"{"images":[{"id":1,"file_name":"a.png","width":10,"height":10}],
-            "annotations":[{"image_id":1,"category_id":0,"bbox":[1,1,5,5]}],
+            "annotations":[{"id":1,"image_id":1,"category_id":0,"bbox":[1,1,5,5],"area":25}],
             "categories":[{"id":0,"name":"object_0"}]}"#;
         let d = Dataset::from_json_str(ok, root).unwrap();
         assert_eq!(d.items[0].boxes, vec![BBox::new(1.0, 1.0, 6.0, 6.0)]);
@@ -312,5 +348,23 @@ mod tests {
             r#""categories":[{"id":0,"name":"a"},{"id":0,"name":"b"}]"#,
         );
         assert!(Dataset::from_json_str(&dup, root).is_err());
+    }
+
+    #[test]
+    fn video_frame_names_parse() {
+        let root = Path::new("/d");
+        assert_eq!(
+            ImageRef::parse(root, "scene_000/video.mp4#00012").unwrap(),
+            ImageRef::VideoFrame {
+                video: PathBuf::from("/d/scene_000/video.mp4"),
+                index: 12
+            }
+        );
+        assert_eq!(
+            ImageRef::parse(root, "frames/00001.png").unwrap(),
+            ImageRef::File(PathBuf::from("/d/frames/00001.png"))
+        );
+        let e = format!("{:#}", ImageRef::parse(root, "v.mp4#x1").unwrap_err());
+        assert!(e.contains("v.mp4#x1"), "{e}");
     }
 }

@@ -193,16 +193,23 @@ pub fn to_vec(t: &Tensor) -> candle_core::Result<Vec<f32>> {
     t.flatten_all()?.to_vec1::<f32>()
 }
 
-/// Neck-input tensors `[h4·w4, C4']`, `[h5·w5, C5]`.
-pub fn input_tensors(head: &Head, input: &NeckInput) -> candle_core::Result<(Tensor, Tensor)> {
+/// Neck-input tensors `[h4·w4, C4']` and, for heads that read c5, `[h5·w5, C5]`.
+pub fn input_tensors(
+    head: &Head,
+    input: &NeckInput,
+) -> candle_core::Result<(Tensor, Option<Tensor>)> {
     let c = &head.config;
     let (h4, w4) = (input.h4, input.w4);
     let x4 = Tensor::from_slice(&input.x4, (h4 * w4, c.x4_channels()), &Device::Cpu)?;
-    let x5 = Tensor::from_slice(
-        &input.x5,
-        ((h4 / 2) * (w4 / 2), c.c5_channels),
-        &Device::Cpu,
-    )?;
+    let x5 = if c.use_c5 {
+        Some(Tensor::from_slice(
+            &input.x5,
+            ((h4 / 2) * (w4 / 2), c.c5_channels),
+            &Device::Cpu,
+        )?)
+    } else {
+        None
+    };
     Ok((x4, x5))
 }
 
@@ -217,7 +224,7 @@ pub fn detect_input(
     let c = &head.config;
     let t0 = Instant::now();
     let (x4, x5) = input_tensors(head, input)?;
-    let out = head.rpn_forward(&x4, &x5, input.h4, input.w4)?;
+    let out = head.rpn_forward(&x4, x5.as_ref(), input.h4, input.w4)?;
     let obj = to_vec(&out.objectness)?;
     let del = to_vec(&out.deltas)?;
     let t1 = Instant::now();

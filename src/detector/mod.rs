@@ -7,9 +7,9 @@
 //!
 //! ```no_run
 //! # use std::sync::Arc;
-//! # use showtell::detector::{Detector, TractBackbone};
+//! # use showtell::detector::{Detector, EffNetBackbone};
 //! # fn main() -> anyhow::Result<()> {
-//! let backbone = Arc::new(TractBackbone::from_file(&TractBackbone::locate(None)?)?);
+//! let backbone = Arc::new(EffNetBackbone::load(None)?);
 //! let det = Detector::load("model".as_ref(), backbone)?;
 //! # let frame: showtell::primitives::Frame = unimplemented!();
 //! for d in det.detect(&frame)? {
@@ -18,8 +18,8 @@
 //! # Ok(()) }
 //! ```
 //!
-//! The backbone is behind [`FeatureExtractor`], so any EfficientNet-Lite0 runner with the same
-//! weights (the model records the ONNX's SHA-256 and refuses others) can be plugged in.
+//! The backbone ([`crate::models::Backbone`] behind [`EffNetBackbone`]) is seen through
+//! [`FeatureExtractor`]; the model records the ONNX's SHA-256 and refuses other weights.
 
 pub mod anchors;
 pub mod augment;
@@ -30,7 +30,6 @@ pub mod const_matmul;
 pub mod data;
 pub mod im2col;
 pub mod infer;
-pub mod map;
 pub mod model;
 pub mod roi_align;
 pub mod store;
@@ -45,7 +44,7 @@ use anyhow::{Context, Result};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
-pub use backbone::{BackboneInfo, FeatureExtractor, FeatureMap, FeatureMaps, TractBackbone};
+pub use backbone::{BackboneInfo, EffNetBackbone, FeatureExtractor, FeatureMap, FeatureMaps};
 pub use data::{ClassInfo, Dataset};
 pub use infer::{InferParams, StageTimes};
 pub use store::Manifest;
@@ -61,7 +60,7 @@ pub struct Detection {
     /// Detector class index: 0 is the first grasped object.
     pub class: usize,
     /// The training dataset's COCO category id of that class.
-    pub category_id: u64,
+    pub category_id: i64,
     pub label: String,
     pub score: f32,
     pub bbox: BBox,
@@ -106,7 +105,10 @@ impl Detector {
     pub fn detect_timed(&self, img: &RgbImage) -> Result<(Vec<Detection>, StageTimes)> {
         let mut times = StageTimes::default();
         let t0 = Instant::now();
-        let features = self.backbone.extract(img).context("running the backbone")?;
+        let features = self
+            .backbone
+            .extract(img, self.head.config.use_c5)
+            .context("running the backbone")?;
         features.validate(self.backbone.info())?;
         let input = NeckInput::from_features(&features)?;
         times.backbone = t0.elapsed();

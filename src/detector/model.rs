@@ -88,6 +88,10 @@ pub struct HeadConfig {
     pub c3_channels: usize,
     pub c4_channels: usize,
     pub c5_channels: usize,
+    /// Whether the neck reads c5. Off by default: cutting the backbone at c4 removes about 37 %
+    /// of its multiply-adds at 640×480, and on the synthetic benchmarks the head did as well
+    /// without it (see the module's report in issue 6).
+    pub use_c5: bool,
     pub neck_channels: usize,
     pub rpn_channels: usize,
     /// Channels of the thin map the RoIs are pooled from (a linear 1×1 reduction of the neck,
@@ -111,6 +115,7 @@ impl HeadConfig {
             c3_channels: c3,
             c4_channels: c4,
             c5_channels: c5,
+            use_c5: false,
             neck_channels: 128,
             rpn_channels: 64,
             roi_channels: 64,
@@ -136,11 +141,15 @@ impl HeadConfig {
         let a = self.anchors.per_cell();
         let k1 = self.num_classes + 1;
         let bins = self.roi_align.out_h * self.roi_align.out_w;
-        vec![
+        let mut v = vec![
             ("neck.c4.weight", vec![self.x4_channels(), d]),
             ("neck.c4.bias", vec![d]),
-            ("neck.c5.weight", vec![self.c5_channels, d]),
-            ("neck.c5.bias", vec![d]),
+        ];
+        if self.use_c5 {
+            v.push(("neck.c5.weight", vec![self.c5_channels, d]));
+            v.push(("neck.c5.bias", vec![d]));
+        }
+        v.extend([
             ("rpn.conv.weight", vec![9 * d, r]),
             ("rpn.conv.bias", vec![r]),
             ("rpn.cls.weight", vec![r, a]),
@@ -157,7 +166,8 @@ impl HeadConfig {
             ("roi.cls.bias", vec![k1]),
             ("roi.box.weight", vec![f, 4 * k1]),
             ("roi.box.bias", vec![4 * k1]),
-        ]
+        ]);
+        v
     }
 
     pub fn num_params(&self) -> usize {
@@ -168,8 +178,8 @@ impl HeadConfig {
     }
 }
 
-/// Frozen features rearranged for the neck: `x4` is `[h4·w4, c4 + 4·c3]`, `x5` `[h5·w5, c5]`,
-/// both row-major over the grid (channels last).
+/// Frozen features rearranged for the neck: `x4` is `[h4·w4, c4 + 4·c3]`, `x5` `[h5·w5, c5]`
+/// (empty when the head does not read c5), both row-major over the grid (channels last).
 #[derive(Clone, Debug)]
 pub struct NeckInput {
     pub h4: usize,
@@ -182,20 +192,25 @@ pub struct NeckInput {
 
 impl NeckInput {
     pub fn from_features(f: &FeatureMaps) -> anyhow::Result<Self> {
-        let (c3, c4, c5) = (&f.c3, &f.c4, &f.c5);
+        let (c3, c4) = (&f.c3, &f.c4);
         anyhow::ensure!(
-            c3.height == 2 * c4.height
-                && c3.width == 2 * c4.width
-                && c4.height == 2 * c5.height
-                && c4.width == 2 * c5.width,
-            "feature maps do not nest 2:1 (c3 {}×{}, c4 {}×{}, c5 {}×{})",
+            c3.height == 2 * c4.height && c3.width == 2 * c4.width,
+            "feature maps do not nest 2:1 (c3 {}×{}, c4 {}×{})",
             c3.height,
             c3.width,
             c4.height,
             c4.width,
-            c5.height,
-            c5.width
         );
+        if let Some(c5) = &f.c5 {
+            anyhow::ensure!(
+                c4.height == 2 * c5.height && c4.width == 2 * c5.width,
+                "feature maps do not nest 2:1 (c4 {}×{}, c5 {}×{})",
+                c4.height,
+                c4.width,
+                c5.height,
+                c5.width
+            );
+        }
         let (h4, w4) = (c4.height, c4.width);
         let cin = c4.channels + 4 * c3.channels;
         let mut x4 = vec![0f32; h4 * w4 * cin];
@@ -215,11 +230,14 @@ impl NeckInput {
                 }
             }
         }
-        let p5 = c5.height * c5.width;
-        let mut x5 = vec![0f32; p5 * c5.channels];
-        for c in 0..c5.channels {
-            for i in 0..p5 {
-                x5[i * c5.channels + c] = c5.data[c * p5 + i];
+        let mut x5 = Vec::new();
+        if let Some(c5) = &f.c5 {
+            let p5 = c5.height * c5.width;
+            x5 = vec![0f32; p5 * c5.channels];
+            for c in 0..c5.channels {
+                for i in 0..p5 {
+                    x5[i * c5.channels + c] = c5.data[c * p5 + i];
+                }
             }
         }
         Ok(Self {
@@ -243,6 +261,15 @@ pub struct Head {
     pub config: HeadConfig,
     /// In [`HeadConfig::param_shapes`] order.
     pub tensors: Vec<Tensor>,
+}
+
+/// Position of every parameter in [`Head::tensors`] (the schema depends on `use_c5`).
+fn index_of(config: &HeadConfig, name: &str) -> usize {
+    config
+        .param_shapes()
+        .iter()
+        .position(|(n, _)| *n == name)
+        .unwrap_or(usize::MAX)
 }
 
 /// Outputs of the neck and RPN for one image.
@@ -348,44 +375,64 @@ impl Head {
         ))
     }
 
-    fn p(&self, i: usize) -> &Tensor {
-        &self.tensors[i]
+    /// The parameter `name`; every name used by the forward passes is in the schema of the
+    /// config the head was built from (checked by `Head::from_named` / `Head::init`).
+    fn p(&self, name: &str) -> candle_core::Result<&Tensor> {
+        self.tensors
+            .get(index_of(&self.config, name))
+            .ok_or_else(|| candle_core::Error::Msg(format!("head has no parameter `{name}`")))
     }
 
     /// Neck and RPN on one image's frozen features.
     pub fn rpn_forward(
         &self,
         x4: &Tensor,
-        x5: &Tensor,
+        x5: Option<&Tensor>,
         h4: usize,
         w4: usize,
     ) -> candle_core::Result<RpnOut> {
         let d = self.config.neck_channels;
         let (h5, w5) = (h4 / 2, w4 / 2);
-        let l4 = const_lhs_matmul(x4, self.p(0))?.broadcast_add(self.p(1))?;
-        let l5 = const_lhs_matmul(x5, self.p(2))?.broadcast_add(self.p(3))?;
-        let up5 = l5
-            .reshape((h5, 1, w5, 1, d))?
-            .broadcast_as((h5, 2, w5, 2, d))?
+        let l4 = const_lhs_matmul(x4, self.p("neck.c4.weight")?)?
+            .broadcast_add(self.p("neck.c4.bias")?)?
             .reshape((h4, w4, d))?;
-        let p = (l4.reshape((h4, w4, d))? + up5)?.relu()?;
+        let p = match x5 {
+            Some(x5) if self.config.use_c5 => {
+                let l5 = const_lhs_matmul(x5, self.p("neck.c5.weight")?)?
+                    .broadcast_add(self.p("neck.c5.bias")?)?;
+                let up5 = l5
+                    .reshape((h5, 1, w5, 1, d))?
+                    .broadcast_as((h5, 2, w5, 2, d))?
+                    .reshape((h4, w4, d))?;
+                (l4 + up5)?.relu()?
+            }
+            None if !self.config.use_c5 => l4.relu()?,
+            _ => {
+                return Err(candle_core::Error::Msg(
+                    "neck input and head disagree on c5".into(),
+                ));
+            }
+        };
         // 3×3 conv, padding 1, as an im2col product.
         let im2col = super::im2col::im2col3x3(&p)?;
-        let t = im2col.matmul(self.p(4))?.broadcast_add(self.p(5))?.relu()?;
+        let t = im2col
+            .matmul(self.p("rpn.conv.weight")?)?
+            .broadcast_add(self.p("rpn.conv.bias")?)?
+            .relu()?;
         let a = self.config.anchors.per_cell();
         let objectness = t
-            .matmul(self.p(6))?
-            .broadcast_add(self.p(7))?
+            .matmul(self.p("rpn.cls.weight")?)?
+            .broadcast_add(self.p("rpn.cls.bias")?)?
             .reshape(h4 * w4 * a)?;
         let deltas = t
-            .matmul(self.p(8))?
-            .broadcast_add(self.p(9))?
+            .matmul(self.p("rpn.box.weight")?)?
+            .broadcast_add(self.p("rpn.box.bias")?)?
             .reshape((h4 * w4 * a, 4))?;
         let dr = self.config.roi_channels;
         let thin = p
             .reshape((h4 * w4, d))?
-            .matmul(self.p(10))?
-            .broadcast_add(self.p(11))?
+            .matmul(self.p("roi.reduce.weight")?)?
+            .broadcast_add(self.p("roi.reduce.bias")?)?
             .reshape((1, h4, w4, dr))?;
         Ok(RpnOut {
             features: thin,
@@ -398,10 +445,13 @@ impl Head {
     pub fn box_head(&self, pooled: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
         let r = pooled.dim(0)?;
         let x = pooled.reshape((r, ()))?;
-        let x = x.matmul(self.p(12))?.broadcast_add(self.p(13))?.relu()?;
-        let x = x.matmul(self.p(14))?.broadcast_add(self.p(15))?.relu()?;
-        let cls = x.matmul(self.p(16))?.broadcast_add(self.p(17))?;
-        let boxes = x.matmul(self.p(18))?.broadcast_add(self.p(19))?;
+        let fc = |x: &Tensor, w: &str, b: &str| -> candle_core::Result<Tensor> {
+            x.matmul(self.p(w)?)?.broadcast_add(self.p(b)?)
+        };
+        let x = fc(&x, "roi.fc6.weight", "roi.fc6.bias")?.relu()?;
+        let x = fc(&x, "roi.fc7.weight", "roi.fc7.bias")?.relu()?;
+        let cls = fc(&x, "roi.cls.weight", "roi.cls.bias")?;
+        let boxes = fc(&x, "roi.box.weight", "roi.box.bias")?;
         Ok((cls, boxes))
     }
 

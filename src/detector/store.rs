@@ -19,7 +19,7 @@ use super::model::{Head, HeadConfig};
 use crate::util;
 
 pub const FORMAT: &str = "showtell-mod";
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// The best checkpoint (what `detect` loads).
 pub const MODEL_JSON: &str = "model.json";
 /// The latest completed epoch (same schema; loadable too).
@@ -69,6 +69,10 @@ pub struct TrainingRecord {
     pub batch_size: usize,
     pub lr: f64,
     pub augment: Option<AugmentParams>,
+    /// Augmented copies per training image whose features were cached (0 without augmentation).
+    pub aug_variants: usize,
+    /// Cosine learning-rate decay (else constant).
+    pub cosine_lr: bool,
     pub val_fraction: f32,
     pub val_segments: usize,
     /// `running`, `complete` or `interrupted`.

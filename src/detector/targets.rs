@@ -84,7 +84,7 @@ pub fn batch_losses(
     let k1 = c.num_classes + 1;
     for s in batch {
         let (x4, x5) = input_tensors(head, s.input)?;
-        let out = head.rpn_forward(&x4, &x5, s.input.h4, s.input.w4)?;
+        let out = head.rpn_forward(&x4, x5.as_ref(), s.input.h4, s.input.w4)?;
         let grid = anchors.get(&c.anchors, c.stride, s.input.h4, s.input.w4)?;
 
         // RPN targets.

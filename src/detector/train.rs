@@ -1,5 +1,6 @@
 //! Training: feature caching, the epoch loop with augmentation, validation, checkpoints.
 
+use std::collections::HashSet;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -8,18 +9,18 @@ use anyhow::{Context, Result, bail, ensure};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use half::f16;
 use image::RgbImage;
-use rand::SeedableRng;
 use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::augment::{AugmentParams, augment};
 use super::backbone::FeatureExtractor;
 use super::data::{Dataset, Split, time_split};
 use super::infer::{AnchorCache, InferParams, detect_input};
-use super::map::{ImageEval, mean_ap};
 use super::model::{Head, HeadConfig, NeckInput};
 use super::store::{self, DatasetRef, EpochLog, Manifest, TrainingRecord, Versions, WeightsRef};
 use super::targets::{TrainSample, batch_losses};
+use crate::coco::{CocoDetection, CocoGt};
 use crate::primitives::BBox;
 use crate::util;
 
@@ -36,6 +37,22 @@ pub struct TrainOptions {
     pub val_segments: usize,
     /// Channels of the map RoIs are pooled from (default 64; see [`HeadConfig`]).
     pub roi_channels: Option<usize>,
+    /// Augmented copies of each training image whose features are computed once, before
+    /// training; each step draws one of them or the original. The paper augments afresh every
+    /// step, which means a backbone pass per image per epoch (the dominant training cost);
+    /// a few fixed variants keep most of the benefit at a fraction of the cost.
+    pub aug_variants: usize,
+    /// Let the neck read c5 (the stride-32, 1280-channel map); off by default, see
+    /// [`HeadConfig::use_c5`].
+    pub use_c5: bool,
+    /// Box-head overrides (defaults in [`HeadConfig::new`]): FC width, RoIAlign output side,
+    /// fraction of positives among the sampled RoIs.
+    pub fc_dim: Option<usize>,
+    pub roi_size: Option<usize>,
+    pub roi_positive_fraction: Option<f32>,
+    /// Cosine decay of the learning rate from `lr` to 0 over the run (per step), instead of
+    /// the paper's constant rate.
+    pub cosine_lr: bool,
 }
 
 impl Default for TrainOptions {
@@ -49,6 +66,12 @@ impl Default for TrainOptions {
             val_fraction: 0.15,
             val_segments: 5,
             roi_channels: None,
+            aug_variants: 3,
+            use_c5: false,
+            fc_dim: None,
+            roi_size: None,
+            roi_positive_fraction: None,
+            cosine_lr: false,
         }
     }
 }
@@ -65,7 +88,7 @@ impl TrainOptions {
 
 /// Frozen neck input stored as f16 (half the memory of f32; features are O(1) activations, and
 /// f16's 3 significant digits are far below the noise the head learns through).
-struct CachedInput {
+pub(crate) struct CachedInput {
     h4: usize,
     w4: usize,
     x4: Vec<f16>,
@@ -104,10 +127,18 @@ pub struct TrainReport {
     pub train_seconds: f64,
 }
 
-fn neck_input(backbone: &dyn FeatureExtractor, img: &RgbImage) -> Result<NeckInput> {
-    let f = backbone.extract(img)?;
+fn neck_input(backbone: &dyn FeatureExtractor, img: &RgbImage, c5: bool) -> Result<NeckInput> {
+    let f = backbone.extract(img, c5)?;
     f.validate(backbone.info())?;
     NeckInput::from_features(&f)
+}
+
+/// One cached training input: features of the original image or of an augmented copy, with
+/// the boxes that go with it.
+struct Variant {
+    input: CachedInput,
+    boxes: Vec<BBox>,
+    labels: Vec<usize>,
 }
 
 /// Train on `dataset` and write the model directory `out`. `stop` is polled between steps: when
@@ -150,38 +181,72 @@ pub fn train(
         ensure!(c > 0, "roi channels must be at least 1");
         config.roi_channels = c;
     }
+    config.use_c5 = opts.use_c5;
+    if let Some(f) = opts.fc_dim {
+        ensure!(f > 0, "fc dim must be at least 1");
+        config.fc_dim = f;
+    }
+    if let Some(r) = opts.roi_size {
+        ensure!((1..=32).contains(&r), "roi size must be in 1..=32, got {r}");
+        config.roi_align.out_h = r;
+        config.roi_align.out_w = r;
+    }
+    if let Some(p) = opts.roi_positive_fraction {
+        ensure!(
+            p > 0.0 && p <= 1.0,
+            "roi positive fraction must be in (0, 1], got {p}"
+        );
+        config.roi_head.positive_fraction = p;
+    }
+    let c5 = config.use_c5;
 
-    // Features of every image without augmentation, computed once: validation always uses
-    // them, and so does training under the evaluation protocol. With augmentation, training
-    // images are kept decoded and their features recomputed per augmented copy.
+    // Features of every image, and of `aug_variants` augmented copies of each training image,
+    // computed once: validation uses the originals, training draws among all of them.
     let t_feat = Instant::now();
-    let pb = util::progress(n as u64, "features");
-    let mut cached: Vec<Option<CachedInput>> = (0..n).map(|_| None).collect();
-    let mut images: Vec<Option<RgbImage>> = (0..n).map(|_| None).collect();
-    let need_cache: Vec<bool> = {
+    let images = dataset.load_images()?;
+    let n_variants = if opts.augment.is_some() {
+        opts.aug_variants
+    } else {
+        0
+    };
+    let mut aug_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x4155_4721);
+    let is_train: Vec<bool> = {
         let mut v = vec![false; n];
-        for &i in &split.val {
+        for &i in &split.train {
             v[i] = true;
-        }
-        if opts.augment.is_none() {
-            for &i in &split.train {
-                v[i] = true;
-            }
         }
         v
     };
-    for (i, item) in dataset.items.iter().enumerate() {
-        let img = dataset.load_image(item)?;
-        if need_cache[i] {
-            let ni = neck_input(backbone, &img)
-                .with_context(|| format!("features of {}", item.path.display()))?;
-            cached[i] = Some(CachedInput::new(&ni));
+    let total = n + n_variants * split.train.len();
+    let pb = util::progress(total as u64, "features");
+    let mut variants: Vec<Vec<Variant>> = Vec::with_capacity(n);
+    for (i, (item, img)) in dataset.items.iter().zip(&images).enumerate() {
+        if stop.load(Ordering::SeqCst) {
+            bail!(
+                "interrupted before the first epoch finished (while caching features): no model written"
+            );
         }
-        if !need_cache[i] {
-            images[i] = Some(img);
-        }
+        let what = || format!("features of {}", item.image.display());
+        let mut v = vec![Variant {
+            input: CachedInput::new(&neck_input(backbone, img, c5).with_context(what)?),
+            boxes: item.boxes.clone(),
+            labels: item.labels.clone(),
+        }];
         pb.inc(1);
+        if let (Some(ap), true) = (&opts.augment, is_train[i]) {
+            for _ in 0..n_variants {
+                let (aimg, b, l) = augment(img, &item.boxes, &item.labels, ap, &mut aug_rng);
+                v.push(Variant {
+                    input: CachedInput::new(&neck_input(backbone, &aimg, c5).with_context(what)?),
+                    boxes: b,
+                    labels: l,
+                });
+                pb.inc(1);
+            }
+        }
+        variants.push(v);
     }
+    drop(images);
     pb.finish_and_clear();
     let feature_seconds = t_feat.elapsed().as_secs_f64();
 
@@ -201,7 +266,7 @@ pub fn train(
     let anchors = AnchorCache::default();
     let mut shuffle_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5348_5546);
     let mut sample_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5341_4d50);
-    let mut aug_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x4155_4721);
+    let mut pick_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5049_434b);
 
     let mut record = TrainingRecord {
         seed: opts.seed,
@@ -209,6 +274,8 @@ pub fn train(
         batch_size: opts.batch_size,
         lr: opts.lr,
         augment: opts.augment.clone(),
+        aug_variants: n_variants,
+        cosine_lr: opts.cosine_lr,
         val_fraction: opts.val_fraction,
         val_segments: opts.val_segments,
         status: "running".into(),
@@ -258,34 +325,27 @@ pub fn train(
                 interrupted = true;
                 break 'epochs;
             }
-            // Owned per-step inputs (augmented or expanded from the cache).
-            let mut inputs: Vec<(NeckInput, Vec<BBox>, Vec<usize>)> =
-                Vec::with_capacity(chunk.len());
+            // A random cached variant of each image (the original or an augmented copy).
+            let mut inputs: Vec<(NeckInput, &[BBox], &[usize])> = Vec::with_capacity(chunk.len());
             for &i in chunk {
-                let item = &dataset.items[i];
-                match (&opts.augment, &images[i], &cached[i]) {
-                    (Some(ap), Some(img), _) => {
-                        let (aimg, b, l) =
-                            augment(img, &item.boxes, &item.labels, ap, &mut aug_rng);
-                        let ni = neck_input(backbone, &aimg).with_context(|| {
-                            format!("features of augmented {}", item.path.display())
-                        })?;
-                        inputs.push((ni, b, l));
-                    }
-                    (_, _, Some(c)) => {
-                        inputs.push((c.expand(), item.boxes.clone(), item.labels.clone()))
-                    }
-                    _ => bail!("internal: no input prepared for {}", item.path.display()),
-                }
+                let vs = &variants[i];
+                let v = &vs[pick_rng.random_range(0..vs.len())];
+                inputs.push((v.input.expand(), &v.boxes, &v.labels));
             }
             let batch: Vec<TrainSample<'_>> = inputs
                 .iter()
-                .map(|(ni, b, l)| TrainSample {
+                .map(|&(ref ni, b, l)| TrainSample {
                     input: ni,
                     boxes: b,
                     labels: l,
                 })
                 .collect();
+            if opts.cosine_lr {
+                let total_steps = (steps_per_epoch * opts.epochs).max(1) as f64;
+                let done = ((epoch - 1) * steps_per_epoch + steps) as f64;
+                let f = 0.5 * (1.0 + (std::f64::consts::PI * done / total_steps).cos());
+                opt.set_learning_rate(opts.lr * f);
+            }
             let losses = batch_losses(&head, &anchors, &batch, &mut sample_rng)?;
             let total = losses.total.to_scalar::<f32>()?;
             ensure!(
@@ -314,7 +374,7 @@ pub fn train(
                     .unwrap_or_default()
             ));
         }
-        let val = validate(&head, &anchors, &infer, dataset, &split, &cached)?;
+        let val = validate(&head, &anchors, &infer, dataset, &split, &variants)?;
         let mean = |k: usize| (sums[k] / steps.max(1) as f64) as f32;
         record.log.push(EpochLog {
             epoch,
@@ -389,40 +449,60 @@ pub fn train(
     })
 }
 
-/// Internal mAP on the validation images (cached, unaugmented features).
+/// pycocotools mAP@.5 and mAP@[.5:.95] ([`crate::eval`]) on the validation images (original,
+/// unaugmented features); `None` when they hold no ground truth.
 fn validate(
     head: &Head,
     anchors: &AnchorCache,
     params: &InferParams,
     dataset: &Dataset,
     split: &Split,
-    cached: &[Option<CachedInput>],
+    variants: &[Vec<Variant>],
 ) -> Result<Option<(f32, f32)>> {
     if split.val.is_empty() {
         return Ok(None);
     }
-    let mut dets = Vec::with_capacity(split.val.len());
+    let mut dets = Vec::new();
     let mut times = Default::default();
+    let mut ids = HashSet::new();
     for &i in &split.val {
-        let c = cached[i]
-            .as_ref()
-            .context("internal: validation features missing")?;
-        let d = detect_input(head, anchors, &c.expand(), params, &mut times)?;
-        dets.push(
-            d.into_iter()
-                .map(|d| (d.class, d.score, d.bbox))
-                .collect::<Vec<_>>(),
-        );
+        let input = &variants[i]
+            .first()
+            .context("internal: validation features missing")?
+            .input;
+        let item = &dataset.items[i];
+        ids.insert(item.image_id);
+        for d in detect_input(head, anchors, &input.expand(), params, &mut times)? {
+            let cat = dataset.classes[d.class].id;
+            dets.push(CocoDetection::from_bbox(
+                item.image_id,
+                cat,
+                &d.bbox,
+                d.score,
+            ));
+        }
     }
-    let evals: Vec<ImageEval<'_>> = split
-        .val
-        .iter()
-        .zip(&dets)
-        .map(|(&i, d)| ImageEval {
-            gt_boxes: &dataset.items[i].boxes,
-            gt_labels: &dataset.items[i].labels,
-            detections: d,
-        })
-        .collect();
-    Ok(mean_ap(&evals, head.config.num_classes))
+    let gt = CocoGt {
+        info: None,
+        images: dataset
+            .gt
+            .images
+            .iter()
+            .filter(|im| ids.contains(&im.id))
+            .cloned()
+            .collect(),
+        annotations: dataset
+            .gt
+            .annotations
+            .iter()
+            .filter(|a| ids.contains(&a.image_id))
+            .cloned()
+            .collect(),
+        categories: dataset.gt.categories.clone(),
+    };
+    if gt.annotations.is_empty() {
+        return Ok(None);
+    }
+    let s = crate::eval::evaluate(&gt, &dets, &crate::eval::Params::default())?.summary;
+    Ok(Some((s.map50.max(0.0) as f32, s.map.max(0.0) as f32)))
 }

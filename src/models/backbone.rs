@@ -46,9 +46,26 @@ pub struct Features {
     pub padded_size: (u32, u32),
 }
 
+/// c3 and c4 of one image, from a plan cut at c4 (see [`Backbone::features_c4`]).
+#[derive(Debug, Clone)]
+pub struct FeaturesC4 {
+    pub c3: FeatureMap,
+    pub c4: FeatureMap,
+    pub image_size: (u32, u32),
+    pub padded_size: (u32, u32),
+}
+
+/// Which outputs a cached plan computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+enum Cut {
+    Logits,
+    C3C4C5,
+    C3C4,
+}
+
 pub struct Backbone {
     path: PathBuf,
-    plans: Mutex<HashMap<(usize, usize, bool), Plan>>,
+    plans: Mutex<HashMap<(usize, usize, Cut), Plan>>,
 }
 
 impl Backbone {
@@ -68,25 +85,53 @@ impl Backbone {
         })
     }
 
-    fn plan(&self, h: usize, w: usize, logits: bool) -> Result<Plan> {
+    fn plan(&self, h: usize, w: usize, cut: Cut) -> Result<Plan> {
         let mut plans = self
             .plans
             .lock()
             .map_err(|_| anyhow::anyhow!("backbone plan cache poisoned"))?;
-        if let Some(p) = plans.get(&(h, w, logits)) {
+        if let Some(p) = plans.get(&(h, w, cut)) {
             return Ok(p.clone());
         }
-        let outs: &[&str] = if logits {
-            &["logits"]
-        } else {
-            &["c3", "c4", "c5"]
+        let outs: &[&str] = match cut {
+            Cut::Logits => &["logits"],
+            Cut::C3C4C5 => &["c3", "c4", "c5"],
+            Cut::C3C4 => &["c3", "c4"],
         };
         let p = runtime::load_onnx(&self.path, &[&[1, 3, h, w]], Some(outs))?;
         if plans.len() >= 8 {
             plans.clear();
         }
-        plans.insert((h, w, logits), p.clone());
+        plans.insert((h, w, cut), p.clone());
         Ok(p)
+    }
+
+    /// c3 and c4 only, from a plan cut at c4: the stride-32 stages and the 1280-channel head
+    /// conv (about 37 % of the multiply-adds at 640×480) are never run. For heads that do not
+    /// read c5.
+    pub fn features_c4(&self, img: &RgbImage) -> Result<FeaturesC4> {
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        ensure!(w > 0 && h > 0, "empty image");
+        let pw = w.div_ceil(STRIDE) * STRIDE;
+        let ph = h.div_ceil(STRIDE) * STRIDE;
+        let input = imgops::nchw_padded(img, pw, ph, |_, v| normalise(v));
+        let plan = self.plan(ph, pw, Cut::C3C4)?;
+        let outs = runtime::run(&plan, vec![input])?;
+        ensure!(outs.len() == 2, "backbone returned {} outputs", outs.len());
+        let c3 = to_map(&outs[0])?;
+        let c4 = to_map(&outs[1])?;
+        ensure!(
+            c3.channels == 40 && c4.channels == 112,
+            "unexpected channel counts {} {}",
+            c3.channels,
+            c4.channels
+        );
+        Ok(FeaturesC4 {
+            c3,
+            c4,
+            image_size: (w as u32, h as u32),
+            padded_size: (pw as u32, ph as u32),
+        })
     }
 
     /// Feature maps of `img`, zero-padded (in normalised space) right/bottom to multiples of 32.
@@ -96,7 +141,7 @@ impl Backbone {
         let pw = w.div_ceil(STRIDE) * STRIDE;
         let ph = h.div_ceil(STRIDE) * STRIDE;
         let input = imgops::nchw_padded(img, pw, ph, |_, v| normalise(v));
-        let plan = self.plan(ph, pw, false)?;
+        let plan = self.plan(ph, pw, Cut::C3C4C5)?;
         let outs = runtime::run(&plan, vec![input])?;
         ensure!(outs.len() == 3, "backbone returned {} outputs", outs.len());
         let maps: Vec<FeatureMap> = outs.iter().map(to_map).collect::<Result<_>>()?;
@@ -131,7 +176,7 @@ impl Backbone {
         let x = imgops::resize_rgb(&crop, CLASSIFY_SIZE, CLASSIFY_SIZE);
         let s = CLASSIFY_SIZE as usize;
         let input = imgops::nchw_padded(&x, s, s, |_, v| normalise(v));
-        let outs = runtime::run(&self.plan(s, s, true)?, vec![input])?;
+        let outs = runtime::run(&self.plan(s, s, Cut::Logits)?, vec![input])?;
         let logits = runtime::floats(outs.first().context("no logits")?)?;
         ensure!(logits.len() == 1000, "{} logits", logits.len());
         Ok(logits.to_vec())
