@@ -1,5 +1,5 @@
 use anyhow::Result;
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 
 /// Learn to detect novel objects by watching one demonstration video, on the robot's CPU.
 #[derive(Parser)]
@@ -23,6 +23,22 @@ enum Command {
     Models(showtell::models::cli::ModelsArgs),
     /// Inspect an MP4/MOV or frame folder, or extract its frames.
     Video(showtell::video::cli::VideoArgs),
+    /// Salient Objects Dataset Creation, step by step.
+    Sodc(SodcArgs),
+}
+
+#[derive(Args)]
+struct SodcArgs {
+    #[command(subcommand)]
+    command: SodcCommand,
+}
+
+#[derive(Subcommand)]
+enum SodcCommand {
+    /// Step 1: per frame, masks of the objects the hands hold (grasp seeds).
+    Seed(showtell::sodc::seed::cli::SeedArgs),
+    /// Score a seed set against synthetic ground truth or a hand-checked box annotation.
+    SeedEval(showtell::sodc::seed::cli::SeedEvalArgs),
 }
 
 fn main() -> Result<()> {
@@ -41,5 +57,9 @@ fn main() -> Result<()> {
         Command::EvalVos(a) => showtell::eval::cli::run_eval_vos(a),
         Command::Models(a) => showtell::models::cli::run(a),
         Command::Video(a) => showtell::video::cli::run(a),
+        Command::Sodc(a) => match a.command {
+            SodcCommand::Seed(a) => showtell::sodc::seed::cli::run_seed(a),
+            SodcCommand::SeedEval(a) => showtell::sodc::seed::cli::run_seed_eval(a),
+        },
     }
 }
