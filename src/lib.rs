@@ -7,6 +7,7 @@
 
 pub mod coco;
 pub mod demo;
+pub mod detector;
 pub mod eval;
 pub mod models;
 pub mod primitives;

@@ -1,5 +1,5 @@
 use anyhow::Result;
-use clap::{Args, Parser, Subcommand};
+use clap::{Parser, Subcommand};
 
 /// Learn to detect novel objects by watching one demonstration video, on the robot's CPU.
 #[derive(Parser)]
@@ -21,24 +21,14 @@ enum Command {
     EvalVos(showtell::eval::cli::EvalVosArgs),
     /// Pretrained models: fetch, check, bundle for an offline robot, list.
     Models(showtell::models::cli::ModelsArgs),
+    /// Salient Objects Dataset Creation, stage by stage.
+    Sodc(showtell::sodc::cli::SodcArgs),
     /// Inspect an MP4/MOV or frame folder, or extract its frames.
     Video(showtell::video::cli::VideoArgs),
-    /// Salient Objects Dataset Creation, step by step.
-    Sodc(SodcArgs),
-}
-
-#[derive(Args)]
-struct SodcArgs {
-    #[command(subcommand)]
-    command: SodcCommand,
-}
-
-#[derive(Subcommand)]
-enum SodcCommand {
-    /// Step 1: per frame, masks of the objects the hands hold (grasp seeds).
-    Seed(showtell::sodc::seed::cli::SeedArgs),
-    /// Score a seed set against synthetic ground truth or a hand-checked box annotation.
-    SeedEval(showtell::sodc::seed::cli::SeedEvalArgs),
+    /// Train the manipulated-objects detector on a COCO dataset.
+    Train(showtell::detector::cli::TrainArgs),
+    /// Run a trained detector on an image, a frame folder or a COCO dataset's images.
+    Detect(showtell::detector::cli::DetectArgs),
 }
 
 fn main() -> Result<()> {
@@ -57,9 +47,8 @@ fn main() -> Result<()> {
         Command::EvalVos(a) => showtell::eval::cli::run_eval_vos(a),
         Command::Models(a) => showtell::models::cli::run(a),
         Command::Video(a) => showtell::video::cli::run(a),
-        Command::Sodc(a) => match a.command {
-            SodcCommand::Seed(a) => showtell::sodc::seed::cli::run_seed(a),
-            SodcCommand::SeedEval(a) => showtell::sodc::seed::cli::run_seed_eval(a),
-        },
+        Command::Sodc(a) => showtell::sodc::cli::run(a),
+        Command::Train(a) => showtell::detector::cli::run_train(a),
+        Command::Detect(a) => showtell::detector::cli::run_detect(a),
     }
 }
