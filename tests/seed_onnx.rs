@@ -225,7 +225,10 @@ fn a_contract_model_seeds_the_blue_square() {
             assert!((s.score - want).abs() < 1e-3, "{name}: score {} vs {want}", s.score);
             let m = Mask::from_coco(s.mask.as_ref().unwrap()).unwrap();
             let iou = m.iou(&square).unwrap();
-            assert!(iou > 0.85, "{name}: IoU {iou} with the square ({:?})", s.bbox);
+            // At half resolution the square's edge pixels blur into the mask (measured 22×22 px
+            // for the 20×20 square, IoU 0.83); at the frame's own size it is exact.
+            let bar = if hw.is_some() { 0.8 } else { 0.99 };
+            assert!(iou > bar, "{name}: IoU {iou} with the square ({:?})", s.bbox);
         }
         // One hand box per frame, scaled from the model input to the frame.
         assert_eq!(set.hands.len(), 3);
