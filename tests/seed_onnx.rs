@@ -134,7 +134,12 @@ fn model(path: &Path, s: &Spec) {
         tensor("extra", &[1, 1], &[0.9]),
     ];
     let mut nodes = vec![
-        node("Conv", &[s.input_name, "w", "b"], "masks", vec![ints("kernel_shape", &[1, 1])]),
+        node(
+            "Conv",
+            &[s.input_name, "w", "b"],
+            "masks",
+            vec![ints("kernel_shape", &[1, 1])],
+        ),
         node(
             "ReduceMax",
             &["masks"],
@@ -146,7 +151,12 @@ fn model(path: &Path, s: &Spec) {
     if s.scores {
         if s.scores_extra {
             nodes.push(node("Sigmoid", &["max"], "sig", vec![]));
-            nodes.push(node("Concat", &["sig", "extra"], "scores", vec![int("axis", 1)]));
+            nodes.push(node(
+                "Concat",
+                &["sig", "extra"],
+                "scores",
+                vec![int("axis", 1)],
+            ));
         } else {
             nodes.push(node("Sigmoid", &["max"], "scores", vec![]));
         }
@@ -222,13 +232,21 @@ fn a_contract_model_seeds_the_blue_square() {
             assert_eq!(s.frame, f);
             assert_eq!(s.hand, Some(Side::Right));
             let want = 1.0 / (1.0 + (-(8.0 * 200.0 / 255.0 - 1.0f32)).exp());
-            assert!((s.score - want).abs() < 1e-3, "{name}: score {} vs {want}", s.score);
+            assert!(
+                (s.score - want).abs() < 1e-3,
+                "{name}: score {} vs {want}",
+                s.score
+            );
             let m = Mask::from_coco(s.mask.as_ref().unwrap()).unwrap();
             let iou = m.iou(&square).unwrap();
             // At half resolution the square's edge pixels blur into the mask (measured 22×22 px
             // for the 20×20 square, IoU 0.83); at the frame's own size it is exact.
             let bar = if hw.is_some() { 0.8 } else { 0.99 };
-            assert!(iou > bar, "{name}: IoU {iou} with the square ({:?})", s.bbox);
+            assert!(
+                iou > bar,
+                "{name}: IoU {iou} with the square ({:?})",
+                s.bbox
+            );
         }
         // One hand box per frame, scaled from the model input to the frame.
         assert_eq!(set.hands.len(), 3);
@@ -274,7 +292,10 @@ fn contract_errors_say_what_was_expected() {
         channels: 1,
         ..Spec::default()
     });
-    assert!(e.contains("has 1 channels") && e.contains("the contract wants 3 (RGB)"), "{e}");
+    assert!(
+        e.contains("has 1 channels") && e.contains("the contract wants 3 (RGB)"),
+        "{e}"
+    );
     // Not ONNX at all: the error names the file.
     let t = tempfile::tempdir().unwrap();
     let p = t.path().join("junk.onnx");
@@ -301,6 +322,12 @@ fn outputs_breaking_the_contract_fail_at_run_time_with_the_frame() {
         e.contains("output `scores` has shape [1, 3], the contract wants N = 2 scores"),
         "{e}"
     );
-    let e = format!("{:#}", seeder.run_frame(0, &RgbImage::new(32, 32)).unwrap_err());
-    assert!(e.contains("frame 0 is (32, 32), the seeder was planned for (64, 48)"), "{e}");
+    let e = format!(
+        "{:#}",
+        seeder.run_frame(0, &RgbImage::new(32, 32)).unwrap_err()
+    );
+    assert!(
+        e.contains("frame 0 is (32, 32), the seeder was planned for (64, 48)"),
+        "{e}"
+    );
 }
