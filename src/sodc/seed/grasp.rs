@@ -749,13 +749,17 @@ mod tests {
         for (k, f) in lm::FINGERS.iter().enumerate() {
             let mut p = [mcp_x[k], 300.0 + (k as f32 - 1.5).abs() * 6.0, 0.0];
             l[f[0]] = p;
-            // direction in the y–z plane: up the image, turning towards −z by `flex` per joint
+            // An open finger continues its metacarpal (wrist → MCP) in the image plane; each
+            // joint turns it towards −z by `flex`.
+            let (dx, dy) = (p[0] - l[lm::WRIST][0], p[1] - l[lm::WRIST][1]);
+            let n = (dx * dx + dy * dy).sqrt();
+            let (ux, uy) = (dx / n, dy / n);
             let mut ang = 0f32;
             for j in 0..3 {
                 ang += flex.to_radians();
                 p = [
-                    p[0],
-                    p[1] - bones[k][j] * ang.cos(),
+                    p[0] + bones[k][j] * ang.cos() * ux,
+                    p[1] + bones[k][j] * ang.cos() * uy,
                     p[2] - bones[k][j] * ang.sin(),
                 ];
                 l[f[j + 1]] = p;
