@@ -33,6 +33,10 @@ pub enum SodcCommand {
     Track(super::track::cli::TrackArgs),
     /// Video object segmentation from a first-frame mask (DAVIS layout), to measure the tracker.
     TrackVos(super::track::cli::TrackVosArgs),
+    /// Step 1: per frame, masks of the objects the hands hold (grasp seeds).
+    Seed(crate::sodc::seed::cli::SeedArgs),
+    /// Score a seed set against synthetic ground truth or a hand-checked box annotation.
+    SeedEval(crate::sodc::seed::cli::SeedEvalArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -134,6 +138,8 @@ pub fn run(a: SodcArgs) -> Result<()> {
         SodcCommand::Eval(a) => run_eval(a),
         SodcCommand::Track(a) => super::track::cli::run_track(a),
         SodcCommand::TrackVos(a) => super::track::cli::run_track_vos(a),
+        SodcCommand::Seed(a) => crate::sodc::seed::cli::run_seed(a),
+        SodcCommand::SeedEval(a) => crate::sodc::seed::cli::run_seed_eval(a),
     }
 }
 
