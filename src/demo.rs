@@ -1,9 +1,10 @@
 //! `showtell demo`: the whole job on a built-in synthetic demonstration, ending in an HTML report.
 //!
-//! Stages so far: synthesise the default demonstration and its hand-free test scenes, then score
-//! an *oracle* detector (the test scenes' own ground truth as detections) with `eval`. The oracle
-//! must reach mAP 1.0: it is a self-check of the metric plumbing, not a result. Later stages
-//! (SODC dataset, detector training, detection on the test scenes) slot in between.
+//! Stages so far: synthesise the default demonstration and its hand-free test scenes, score an
+//! *oracle* detector (the test scenes' own ground truth as detections) with `eval` — it must
+//! reach mAP 1.0, a self-check of the metric plumbing, not a result — then build the SODC
+//! dataset (oracle seeds, real tracker, clustering) and score it against the ground truth.
+//! Detector training on that dataset and detection on the test scenes slot in next.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -14,6 +15,9 @@ use serde::Serialize;
 use crate::coco::{CocoDetection, CocoGt};
 use crate::eval::{self, CocoEvalResult};
 use crate::report::{Page, row};
+use crate::sodc::metrics::{self, MetricParams};
+use crate::sodc::oracle::gt_boxes;
+use crate::sodc::pipeline::{self, PipelineConfig, SeedSource};
 use crate::synth::{self, DemoConfig, FrameFormat, Preset, TestConfig};
 use crate::util;
 
@@ -31,6 +35,9 @@ pub struct DemoArgs {
     /// Number of hand-free test scenes.
     #[arg(long, default_value_t = 3)]
     pub test_scenes: usize,
+    /// Skip the SODC stage (tracking takes a minute or two).
+    #[arg(long)]
+    pub skip_sodc: bool,
 }
 
 /// What the demo measured, also written as `<out>/summary.json`.
@@ -46,6 +53,7 @@ pub struct DemoSummary {
     pub test_images: usize,
     pub test_annotations: usize,
     pub oracle: OracleScores,
+    pub sodc: Option<SodcScores>,
     pub stage_seconds: Vec<(String, f64)>,
 }
 
@@ -60,6 +68,21 @@ pub struct OracleScores {
     pub f1: f64,
 }
 
+/// SODC on the demonstration (oracle seeds, real tracker, consolidation) against the GT.
+#[derive(Debug, Serialize)]
+pub struct SodcScores {
+    pub seeds: usize,
+    pub tracks: usize,
+    pub objects: usize,
+    pub items: usize,
+    pub precision: f64,
+    pub recall: f64,
+    pub purity: f64,
+    pub found_once: usize,
+    pub meets_bar: bool,
+    pub seconds: f64,
+}
+
 pub fn run(a: DemoArgs) -> Result<()> {
     let summary = run_demo(&a)?;
     println!(
@@ -71,6 +94,22 @@ pub fn run(a: DemoArgs) -> Result<()> {
         summary.oracle.map50,
         summary.oracle.f1
     );
+    if let Some(s) = &summary.sodc {
+        println!(
+            "sodc (oracle seeds, real tracker): {} seeds, {} tracks → {} objects, {} items; box \
+             precision {:.3}, recall {:.3}, purity {:.3}, found once {}/{} ({:.0} s)",
+            s.seeds,
+            s.tracks,
+            s.objects,
+            s.items,
+            s.precision,
+            s.recall,
+            s.purity,
+            s.found_once,
+            summary.manipulated_objects,
+            s.seconds
+        );
+    }
     println!("report: {}", a.out.join("index.html").display());
     Ok(())
 }
@@ -131,6 +170,35 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
     );
     timed("oracle detector + eval", t);
 
+    // 4. SODC steps 2–4 on the demonstration. Step 1 here is the oracle seeder (corrupted GT):
+    // the hands seeder is measured on real clips; this measures tracking and consolidation.
+    let sodc = if a.skip_sodc {
+        None
+    } else {
+        let t = Instant::now();
+        let cfg = PipelineConfig::new(SeedSource::Oracle {
+            gt: demo_dir.join("gt.json"),
+            seed: a.seed,
+        });
+        let ds = data.join("sodc");
+        let (_, r) = pipeline::run_pipeline(&demo_dir.join("video.mp4"), &ds, &cfg)?;
+        let items = crate::sodc::cli::dataset_items(&ds)?;
+        let m = metrics::evaluate(&items, &gt_boxes(&gt), &MetricParams::default());
+        timed("SODC: oracle seeds, tracking, consolidation, dataset", t);
+        Some(SodcScores {
+            seeds: r.seeds,
+            tracks: r.tracks,
+            objects: r.objects,
+            items: r.items,
+            precision: m.precision,
+            recall: m.recall,
+            purity: m.purity,
+            found_once: m.found_once,
+            meets_bar: m.meets_bar(),
+            seconds: t.elapsed().as_secs_f64(),
+        })
+    };
+
     let summary = DemoSummary {
         showtell_version: env!("CARGO_PKG_VERSION").to_string(),
         seed: a.seed,
@@ -150,6 +218,7 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
             recall: res.prf.recall,
             f1: res.prf.f1,
         },
+        sodc,
         stage_seconds: stages,
     };
     util::write_json(&out.join("summary.json"), &summary)?;
@@ -245,6 +314,49 @@ fn write_report(
         .map(|v| format!("{v:.3}"))),
     ]);
     p.pre(&eval::format_table(res));
+
+    if let Some(z) = &s.sodc {
+        p.h2("SODC dataset from the demonstration (oracle seeds → real tracker → clustering)");
+        p.note(
+            "Step 1 uses the oracle seeder (ground truth corrupted like a real in-hand detector): \
+             these numbers measure tracking and consolidation, not seeding.",
+        );
+        p.table(&[
+            row([
+                "seeds",
+                "tracks",
+                "objects",
+                "items",
+                "box precision",
+                "recall",
+                "purity",
+                "found once",
+                "meets bar (P≥.95, R≥.90)",
+            ]),
+            vec![
+                z.seeds.to_string(),
+                z.tracks.to_string(),
+                z.objects.to_string(),
+                z.items.to_string(),
+                format!("{:.3}", z.precision),
+                format!("{:.3}", z.recall),
+                format!("{:.3}", z.purity),
+                format!("{}/{}", z.found_once, s.manipulated_objects),
+                z.meets_bar.to_string(),
+            ],
+        ]);
+        p.img(
+            "data/sodc/review/timeline.png",
+            "tracks over time, coloured by object",
+        );
+        for k in 0..z.objects {
+            p.img(
+                &format!("data/sodc/review/object_{k}.png"),
+                &format!("dataset crops of object_{k}"),
+            );
+        }
+        p.p("Full review (clusters, discarded tracks and why): data/sodc/report.html");
+    }
 
     p.h2("Stages");
     let mut rows = vec![row(["stage", "seconds"])];

@@ -21,6 +21,15 @@ fn demo_runs_end_to_end_and_the_oracle_is_perfect() {
     assert_eq!(summary["oracle"]["map"], 1.0);
     assert_eq!(summary["oracle"]["f1"], 1.0);
     assert!(summary["test_annotations"].as_u64().unwrap() > 50);
+    // SODC with oracle seeds and the real tracker: measured P 0.806, R 0.474, purity 0.910 with
+    // 3 of 4 objects found exactly once (seed 0); the bar below catches regressions, not the goal.
+    let sodc = &summary["sodc"];
+    let objects = sodc["objects"].as_u64().unwrap();
+    assert!((3..=8).contains(&objects), "{sodc}");
+    assert!(sodc["precision"].as_f64().unwrap() >= 0.7, "{sodc}");
+    assert!(sodc["recall"].as_f64().unwrap() >= 0.4, "{sodc}");
+    assert!(sodc["purity"].as_f64().unwrap() >= 0.85, "{sodc}");
+    assert!(sodc["found_once"].as_u64().unwrap() >= 2, "{sodc}");
     let html = std::fs::read_to_string(out.join("index.html")).unwrap();
     assert!(html.contains("SYNTHETIC"));
     // Every image the report shows exists and is a PNG.

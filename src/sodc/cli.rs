@@ -13,10 +13,14 @@ use super::review::{ReviewOp, parse_drop_frames, parse_merge, parse_split, revie
 use super::track::TrackSet;
 use crate::util;
 
+/// `showtell sodc <video> --out <dataset>` runs steps 1–4; the subcommands run one stage each.
 #[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct SodcArgs {
     #[command(subcommand)]
-    pub command: SodcCommand,
+    pub command: Option<SodcCommand>,
+    #[command(flatten)]
+    pub run: super::pipeline::RunArgs,
 }
 
 #[derive(clap::Subcommand, Debug)]
@@ -131,7 +135,10 @@ pub struct SodcEvalArgs {
 }
 
 pub fn run(a: SodcArgs) -> Result<()> {
-    match a.command {
+    let Some(command) = a.command else {
+        return super::pipeline::run_cli(a.run);
+    };
+    match command {
         SodcCommand::Cluster(a) => run_cluster(a),
         SodcCommand::Review(a) => run_review(a),
         SodcCommand::Oracle(a) => run_oracle(a),
@@ -300,21 +307,7 @@ fn run_oracle(a: OracleArgs) -> Result<()> {
 
 fn run_eval(a: SodcEvalArgs) -> Result<()> {
     let gt = crate::synth::GroundTruth::load(&a.gt)?;
-    let coco = crate::coco::CocoGt::load(&a.dataset.join("annotations.json"))?;
-    let mut items = Vec::new();
-    for ann in &coco.annotations {
-        let mask = ann
-            .rle()
-            .with_context(|| format!("annotation {} has no RLE mask", ann.id))?;
-        items.push(super::assemble::DatasetItem {
-            frame: ann.image_id as u32,
-            label: (ann.category_id - 1) as u32,
-            bbox: ann.bbox(),
-            mask,
-            support: 0,
-            score: 1.0,
-        });
-    }
+    let items = dataset_items(&a.dataset)?;
     let m = evaluate(&items, &gt_boxes(&gt), &MetricParams::default());
     if a.json {
         println!("{}", serde_json::to_string_pretty(&m)?);
@@ -338,4 +331,24 @@ fn run_eval(a: SodcEvalArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// A dataset directory's items (from its `annotations.json`), as step 4 produced them.
+pub fn dataset_items(dataset: &Path) -> Result<Vec<super::assemble::DatasetItem>> {
+    let coco = crate::coco::CocoGt::load(&dataset.join("annotations.json"))?;
+    let mut items = Vec::new();
+    for ann in &coco.annotations {
+        let mask = ann
+            .rle()
+            .with_context(|| format!("annotation {} has no RLE mask", ann.id))?;
+        items.push(super::assemble::DatasetItem {
+            frame: ann.image_id as u32,
+            label: (ann.category_id - 1) as u32,
+            bbox: ann.bbox(),
+            mask,
+            support: 0,
+            score: 1.0,
+        });
+    }
+    Ok(items)
 }

@@ -9,6 +9,7 @@ pub mod dataset;
 pub mod dbscan;
 pub mod metrics;
 pub mod oracle;
+pub mod pipeline;
 pub mod review;
 pub mod seed;
 pub mod track;
