@@ -22,7 +22,7 @@ enum Command {
     /// Pretrained models: fetch, check, bundle for an offline robot, list.
     Models(showtell::models::cli::ModelsArgs),
     /// Salient Objects Dataset Creation, stage by stage.
-    Sodc(showtell::sodc::cli::SodcArgs),
+    Sodc(Box<showtell::sodc::cli::SodcArgs>),
     /// Inspect an MP4/MOV or frame folder, or extract its frames.
     Video(showtell::video::cli::VideoArgs),
     /// Train the manipulated-objects detector on a COCO dataset.
@@ -47,7 +47,7 @@ fn main() -> Result<()> {
         Command::EvalVos(a) => showtell::eval::cli::run_eval_vos(a),
         Command::Models(a) => showtell::models::cli::run(a),
         Command::Video(a) => showtell::video::cli::run(a),
-        Command::Sodc(a) => showtell::sodc::cli::run(a),
+        Command::Sodc(a) => showtell::sodc::cli::run(*a),
         Command::Train(a) => showtell::detector::cli::run_train(a),
         Command::Detect(a) => showtell::detector::cli::run_detect(a),
     }
