@@ -151,29 +151,9 @@ pub fn run(a: SodcArgs) -> Result<()> {
 }
 
 fn input_ref(path: &Path) -> Result<InputRef> {
-    let sha256 = if path.is_dir() {
-        // A frame folder: hash of the sorted names and contents' hashes.
-        let mut names: Vec<PathBuf> = std::fs::read_dir(path)
-            .with_context(|| format!("reading {}", path.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.is_file())
-            .collect();
-        names.sort();
-        let mut text = String::new();
-        for n in names {
-            text.push_str(&format!(
-                "{} {}\n",
-                n.file_name().unwrap_or_default().to_string_lossy(),
-                util::sha256_file(&n)?
-            ));
-        }
-        util::sha256_bytes(text.as_bytes())
-    } else {
-        util::sha256_file(path)?
-    };
     Ok(InputRef {
         path: path.display().to_string(),
-        sha256,
+        sha256: super::seed::frames::input_sha256(path)?,
     })
 }
 

@@ -15,7 +15,7 @@ use super::cluster::{ClusterParams, cluster};
 use super::dataset::{InputRef, Manifest, WriteOptions, write_dataset};
 use super::oracle::{OracleConfig, oracle_seeds};
 use super::seed::SeedSet;
-use super::seed::frames::{SeedVideo, input_sha256};
+use super::seed::frames::SeedVideo;
 use super::seed::hands::{self, HandsConfig, HandsSeeder};
 use super::track::TrackSet;
 use super::track::features::{CacheKey, FeatureCache, FeatureExtractor, FeatureStore};
@@ -114,7 +114,11 @@ pub fn run_pipeline(
         _ => (cfg.fps, cfg.max_side),
     };
     let sv = SeedVideo::open(video, fps, max_side)?;
-    let video_sha = input_sha256(video)?;
+    let video_sha = sv
+        .video
+        .sha256
+        .clone()
+        .context("the opened video has no SHA-256")?;
     let cache_dir = cfg
         .cache
         .as_ref()
@@ -280,7 +284,7 @@ fn make_seeds(sv: &SeedVideo, video: &Path, cfg: &PipelineConfig) -> Result<Seed
         }
         SeedSource::Oracle { gt, seed } => {
             let g = crate::synth::GroundTruth::load(gt)?;
-            let sha = input_sha256(video)?;
+            let sha = sv.video.sha256.clone().unwrap_or_default();
             ensure!(
                 sha == g.video.sha256,
                 "{} is not the video of {} (SHA-256 {sha}, the ground truth records {})",

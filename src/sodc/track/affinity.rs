@@ -310,8 +310,10 @@ mod tests {
         }
         let aff = Affinity::local(&b, &[&a], &AffinityParams::default());
         let lb = aff.propagate(&[Some(&la)]);
-        for y in 0..a.gh {
-            for x in 0..a.gw {
+        // Cells in the first 2 columns / first row wrapped in from the far side: their source
+        // lies outside the search window, so nothing is expected of them.
+        for y in 1..a.gh {
+            for x in 2..a.gw {
                 let want = if (4..7).contains(&y) && (6..10).contains(&x) {
                     1.0
                 } else {

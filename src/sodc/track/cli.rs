@@ -168,7 +168,7 @@ pub fn run_track(a: TrackArgs) -> Result<()> {
         a.seeds.display(),
         v.num_frames
     );
-    let sha = run::video_sha256(&a.video)?;
+    let sha = crate::sodc::seed::frames::input_sha256(&a.video)?;
     if let Some(s) = &v.sha256
         && *s != sha
     {

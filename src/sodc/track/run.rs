@@ -1,7 +1,6 @@
 //! The tracker end to end: descriptors for every frame once, then one forward and one backward
 //! pass carrying all seeds at the same time.
 
-use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -170,25 +169,6 @@ pub fn track_set(seeds: &SeedSet, video: VideoRef, tracks: Vec<Track>) -> Result
     set.hands = seeds.hands.clone();
     set.validate()?;
     Ok(set)
-}
-
-/// SHA-256 of a video file, or for a frame folder of the text `"<name> <sha256>\n"` per frame
-/// (the convention of `synth`'s ground truth).
-pub fn video_sha256(path: &Path) -> Result<String> {
-    if path.is_dir() {
-        let src = crate::video::FolderSource::open(path, &crate::video::SourceOptions::default())?;
-        let mut text = String::new();
-        for f in src.files() {
-            let name = f
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            text.push_str(&format!("{name} {}\n", crate::util::sha256_file(f)?));
-        }
-        Ok(crate::util::sha256_bytes(text.as_bytes()))
-    } else {
-        crate::util::sha256_file(path)
-    }
 }
 
 /// Points of a single forward track as per-frame masks (`None` where lost).
