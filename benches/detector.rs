@@ -101,8 +101,8 @@ fn make_dataset(dir: &Path, n: usize) {
                     (y0 + s).floor(),
                 );
                 anns.push(
-                    serde_json::json!({"id": anns.len(), "image_id": f, "category_id": k,
-                    "bbox": b.to_xywh(), "iscrowd": 0}),
+                    serde_json::json!({"id": anns.len() + 1, "image_id": f, "category_id": k,
+                    "bbox": b.to_xywh(), "area": b.area(), "iscrowd": 0}),
                 );
             }
         }
