@@ -6,6 +6,9 @@
 //! stand-in extractor with the real channel counts' shapes. `DETECTOR_BENCH_QUICK=1` skips the
 //! full training runs.
 
+mod common;
+
+use common::median;
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -23,11 +26,6 @@ use showtell::detector::model::{Head, HeadConfig, NeckInput};
 use showtell::detector::targets::{TrainSample, batch_losses};
 use showtell::detector::{Dataset, TrainOptions, train::train};
 use showtell::primitives::BBox;
-
-fn median(mut v: Vec<Duration>) -> Duration {
-    v.sort();
-    v[v.len() / 2]
-}
 
 fn ms(d: Duration) -> String {
     format!("{:9.1} ms", d.as_secs_f64() * 1e3)

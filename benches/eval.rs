@@ -4,9 +4,12 @@
 //! pycocotools runs when a Python with it is found: `SHOWTELL_DEV_PYTHON`, else
 //! `/work/.devpy/bin/python` if present; otherwise its rows are skipped with a note.
 
+mod common;
+
+use common::time;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -20,24 +23,6 @@ const DETS_PER_IMAGE: usize = 100;
 const CATEGORIES: i64 = 5;
 const OURS_RUNS: usize = 21;
 const PEER_RUNS: usize = 5;
-
-fn median(mut v: Vec<Duration>) -> Duration {
-    v.sort();
-    v[v.len() / 2]
-}
-
-fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> Duration {
-    let _ = f(); // warm-up
-    median(
-        (0..runs)
-            .map(|_| {
-                let t = Instant::now();
-                std::hint::black_box(f());
-                t.elapsed()
-            })
-            .collect(),
-    )
-}
 
 fn r2(x: f64) -> f64 {
     (x * 100.0).round() / 100.0

@@ -8,6 +8,9 @@
 #[path = "../tests/video_support/mod.rs"]
 mod video_support;
 
+mod common;
+
+use common::time;
 use std::io::Cursor;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -20,24 +23,6 @@ use showtell::video::select::resize_rgb;
 use showtell::video::{
     ColourSpace, H264Decoder, Matrix, Mp4Demuxer, Mp4Source, Resize, SourceOptions, open,
 };
-
-fn median(mut v: Vec<Duration>) -> Duration {
-    v.sort();
-    v[v.len() / 2]
-}
-
-fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> Duration {
-    let _ = f(); // warm-up
-    median(
-        (0..runs)
-            .map(|_| {
-                let t = Instant::now();
-                std::hint::black_box(f());
-                t.elapsed()
-            })
-            .collect(),
-    )
-}
 
 /// Demux and decode every picture, no colour conversion; returns the picture count.
 fn decode_only(bytes: &[u8]) -> usize {

@@ -195,6 +195,17 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
+/// Root of showtell's caches (descriptors, seeds, tracks): `$SHOWTELL_CACHE`, else
+/// `<user cache dir>/showtell`. Models have their own (`$SHOWTELL_MODELS`, see `models`).
+pub fn cache_root() -> Result<PathBuf> {
+    if let Some(p) = std::env::var_os("SHOWTELL_CACHE") {
+        return Ok(PathBuf::from(p));
+    }
+    Ok(dirs::cache_dir()
+        .context("no user cache directory (set SHOWTELL_CACHE to choose where caches go)")?
+        .join("showtell"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

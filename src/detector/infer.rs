@@ -245,16 +245,7 @@ pub fn detect_input(
     if proposals.is_empty() {
         return Ok(Vec::new());
     }
-    let rois: Vec<Roi> = proposals
-        .iter()
-        .map(|b| Roi {
-            batch: 0,
-            x0: b.x0,
-            y0: b.y0,
-            x1: b.x1,
-            y1: b.y1,
-        })
-        .collect();
+    let rois: Vec<Roi> = proposals.iter().map(|b| Roi::from_box(0, b)).collect();
     let pooled = head.pool(&out.features, &rois)?;
     let (cls, boxes) = head.box_head(&pooled)?;
     let cls = to_vec(&cls)?;

@@ -20,6 +20,19 @@ pub struct Roi {
     pub y1: f32,
 }
 
+impl Roi {
+    /// A box (pixel coordinates) of image `batch`.
+    pub fn from_box(batch: usize, b: &crate::primitives::BBox) -> Self {
+        Self {
+            batch,
+            x0: b.x0,
+            y0: b.y0,
+            x1: b.x1,
+            y1: b.y1,
+        }
+    }
+}
+
 /// `torchvision.ops.roi_align` arguments.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RoiAlignParams {

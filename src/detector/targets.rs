@@ -138,16 +138,7 @@ pub fn batch_losses(
             rois.push(props[i]);
         }
         if !rois.is_empty() {
-            let rois: Vec<Roi> = rois
-                .iter()
-                .map(|b| Roi {
-                    batch: 0,
-                    x0: b.x0,
-                    y0: b.y0,
-                    x1: b.x1,
-                    y1: b.y1,
-                })
-                .collect();
+            let rois: Vec<Roi> = rois.iter().map(|b| Roi::from_box(0, b)).collect();
             pooled.push(head.pool(&out.features, &rois)?);
         }
     }

@@ -157,11 +157,12 @@ fn input_ref(path: &Path) -> Result<InputRef> {
     })
 }
 
+/// Steps 3–4 parameters as a JSON file (`--params`): `{"cluster": {...}, "assemble": {...}}`.
 #[derive(serde::Deserialize, Default)]
 #[serde(default)]
-struct ParamsFile {
-    cluster: ClusterParams,
-    assemble: AssembleParams,
+pub(crate) struct ParamsFile {
+    pub cluster: ClusterParams,
+    pub assemble: AssembleParams,
 }
 
 fn run_cluster(a: ClusterArgs) -> Result<()> {

@@ -140,6 +140,42 @@ fn video_ref(gt: &GroundTruth) -> VideoRef {
     }
 }
 
+/// The oracle seeder on a synthetic video: its `gt.json` (checked to describe `video`, whose
+/// SHA-256 the caller has computed), corrupted with `seed`; both inputs recorded in the set.
+pub fn oracle_seeds_for_video(
+    video: &std::path::Path,
+    video_sha256: &str,
+    gt_path: &std::path::Path,
+    seed: u64,
+) -> Result<SeedSet> {
+    let gt = GroundTruth::load(gt_path).with_context(|| {
+        format!(
+            "the oracle seeder needs the synthetic ground truth ({}; give --gt)",
+            gt_path.display()
+        )
+    })?;
+    ensure!(
+        video_sha256 == gt.video.sha256,
+        "{} is not the video of {} (SHA-256 {video_sha256}, the ground truth records {})",
+        video.display(),
+        gt_path.display(),
+        gt.video.sha256
+    );
+    let (mut set, _) = oracle_seeds(
+        &gt,
+        &OracleConfig {
+            seed,
+            ..OracleConfig::default()
+        },
+    )?;
+    set.video.path = Some(video.display().to_string());
+    set.inputs.insert(
+        format!("gt:{}", gt_path.display()),
+        crate::util::sha256_file(gt_path)?,
+    );
+    Ok(set)
+}
+
 /// Step 1 as an imperfect in-hand segmenter would do it, from the ground truth.
 pub fn oracle_seeds(gt: &GroundTruth, cfg: &OracleConfig) -> Result<(SeedSet, Vec<SeedTruth>)> {
     let masks = decode(gt)?;

@@ -13,7 +13,7 @@ use serde::Serialize;
 use super::assemble::{AssembleParams, assemble};
 use super::cluster::{ClusterParams, cluster};
 use super::dataset::{InputRef, Manifest, WriteOptions, write_dataset};
-use super::oracle::{OracleConfig, oracle_seeds};
+use super::oracle::oracle_seeds_for_video;
 use super::seed::SeedSet;
 use super::seed::frames::SeedVideo;
 use super::seed::hands::{self, HandsConfig, HandsSeeder};
@@ -61,21 +61,11 @@ impl PipelineConfig {
             tracker: TrackerConfig::default(),
             cluster: ClusterParams::default(),
             assemble: AssembleParams::default(),
-            cache: default_cache_root().ok(),
+            cache: util::cache_root().ok(),
             yolo: false,
             progress: true,
         }
     }
-}
-
-/// `$SHOWTELL_CACHE`, else `<user cache dir>/showtell`.
-pub fn default_cache_root() -> Result<PathBuf> {
-    if let Some(p) = std::env::var_os("SHOWTELL_CACHE") {
-        return Ok(PathBuf::from(p));
-    }
-    Ok(dirs::cache_dir()
-        .context("no user cache directory (set SHOWTELL_CACHE to choose where caches go)")?
-        .join("showtell"))
 }
 
 /// What one run did and where the time went; also written as `<dataset>/pipeline.json`.
@@ -282,26 +272,12 @@ fn make_seeds(sv: &SeedVideo, video: &Path, cfg: &PipelineConfig) -> Result<Seed
             tracing::info!("{}", report.summary());
             Ok(set)
         }
-        SeedSource::Oracle { gt, seed } => {
-            let g = crate::synth::GroundTruth::load(gt)?;
-            let sha = sv.video.sha256.clone().unwrap_or_default();
-            ensure!(
-                sha == g.video.sha256,
-                "{} is not the video of {} (SHA-256 {sha}, the ground truth records {})",
-                video.display(),
-                gt.display(),
-                g.video.sha256
-            );
-            let (mut set, _) = oracle_seeds(
-                &g,
-                &OracleConfig {
-                    seed: *seed,
-                    ..OracleConfig::default()
-                },
-            )?;
-            set.video.path = Some(video.display().to_string());
-            Ok(set)
-        }
+        SeedSource::Oracle { gt, seed } => oracle_seeds_for_video(
+            video,
+            sv.video.sha256.as_deref().unwrap_or_default(),
+            gt,
+            *seed,
+        ),
         SeedSource::SeedSet(p) => {
             let s = SeedSet::load(p)?;
             if s.video
@@ -370,13 +346,6 @@ pub struct RunArgs {
     pub no_cache: bool,
 }
 
-#[derive(serde::Deserialize, Default)]
-#[serde(default)]
-struct ParamsFile {
-    cluster: ClusterParams,
-    assemble: AssembleParams,
-}
-
 pub fn run_cli(a: RunArgs) -> Result<()> {
     let video = a
         .video
@@ -404,7 +373,7 @@ pub fn run_cli(a: RunArgs) -> Result<()> {
         cfg.cache = None;
     }
     if let Some(p) = &a.params {
-        let f: ParamsFile = util::read_json(p)?;
+        let f: super::cli::ParamsFile = util::read_json(p)?;
         cfg.cluster = f.cluster;
         cfg.assemble = f.assemble;
     }

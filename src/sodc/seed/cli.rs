@@ -13,7 +13,6 @@ use super::onnx::OnnxSeeder;
 use super::score::{self, BoxAnnotation};
 use super::sheet::write_seed_sheet;
 use crate::models::{self, ModelId, Sam};
-use crate::sodc::oracle::{OracleConfig, oracle_seeds};
 use crate::synth::GroundTruth;
 use crate::util;
 
@@ -190,33 +189,8 @@ fn oracle(a: &SeedArgs) -> Result<SeedSet> {
         Some(p) => p.clone(),
         None => a.video.parent().unwrap_or(Path::new(".")).join("gt.json"),
     };
-    let gt = GroundTruth::load(&gt_path).with_context(|| {
-        format!(
-            "the oracle seeder needs the synthetic ground truth ({}; give --gt)",
-            gt_path.display()
-        )
-    })?;
     let sha = super::frames::input_sha256(&a.video)?;
-    ensure!(
-        sha == gt.video.sha256,
-        "{} is not the video of {} (SHA-256 {sha}, the ground truth records {})",
-        a.video.display(),
-        gt_path.display(),
-        gt.video.sha256
-    );
-    let (mut set, _) = oracle_seeds(
-        &gt,
-        &OracleConfig {
-            seed: a.seed,
-            ..OracleConfig::default()
-        },
-    )?;
-    set.video.path = Some(a.video.display().to_string());
-    set.inputs.insert(
-        format!("gt:{}", gt_path.display()),
-        util::sha256_file(&gt_path)?,
-    );
-    Ok(set)
+    crate::sodc::oracle::oracle_seeds_for_video(&a.video, &sha, &gt_path, a.seed)
 }
 
 /// Score a seed set against synthetic ground truth or a box annotation of a real clip.

@@ -276,12 +276,7 @@ impl CacheKey {
 
 /// `$SHOWTELL_CACHE/features`, else `<user cache dir>/showtell/features`.
 pub fn default_cache_root() -> Result<PathBuf> {
-    if let Some(p) = std::env::var_os("SHOWTELL_CACHE") {
-        return Ok(PathBuf::from(p).join("features"));
-    }
-    let base = dirs::cache_dir()
-        .context("no user cache directory (set SHOWTELL_CACHE to choose where caches go)")?;
-    Ok(base.join("showtell").join("features"))
+    Ok(crate::util::cache_root()?.join("features"))
 }
 
 impl FeatureCache {
