@@ -1,12 +1,13 @@
-//! Tracker speed: ms per frame at 640×480 and 854×480 with 1, 10 and 100 seeds, split into the
-//! backbone (once per frame, shared), the affinity (once per frame, shared) and the per-seed
-//! propagation + mask encoding — to show what one more seed costs.
+//! Tracker speed, as the pipeline runs it: descriptors for every frame (frames through the
+//! backbone in parallel), then the forward and the backward pass together over all seeds — ms per
+//! video frame, so both passes are in it. Per configuration (full analysis size, and frames
+//! analysed at ≤ 640 px), at 854×480 (DAVIS's size) and 640×480, with 1 and 100 seeds (the
+//! difference is what one more seed costs). Medians of 3 runs after a warm-up.
 //!
 //! `cargo bench --bench track` — needs EfficientNet-Lite0 (fetched on first use) and
 //! `../shared/data/davis2016` (real frames: blackswan, resized for 640×480).
 
 use std::path::Path;
-use std::sync::Arc;
 use std::time::Instant;
 
 use image::RgbImage;
@@ -14,11 +15,13 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use showtell::models::{ModelId, ensure};
 use showtell::primitives::{BBox, Mask};
-use showtell::sodc::track::features::{FeatureExtractor, FeatureStore, FrameFeatures};
-use showtell::sodc::track::propagate::{PassSeed, run_pass};
-use showtell::sodc::track::run::TrackerConfig;
+use showtell::sodc::track::SeedRef;
+use showtell::sodc::track::features::{FeatureConfig, FeatureExtractor, FeatureStore};
+use showtell::sodc::track::propagate::PassSeed;
+use showtell::sodc::track::run::{Timings, TrackerConfig, compute_features, track_all};
 
-const FRAMES: usize = 12;
+const FRAMES: usize = 30;
+const RUNS: usize = 3;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -57,15 +60,33 @@ fn seeds(n: usize, w: u32, h: u32) -> Vec<PassSeed> {
         .collect()
 }
 
+fn seed_refs(s: Vec<PassSeed>) -> Vec<(SeedRef, PassSeed)> {
+    s.into_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            (
+                SeedRef {
+                    frame: p.frame,
+                    index: i as u32,
+                    hand: None,
+                    score: p.score,
+                },
+                p,
+            )
+        })
+        .collect()
+}
+
 fn main() {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     showtell::models::runtime::set_threads(threads);
     let paths = ensure(&[ModelId::EfficientNetLite0]).expect("fetching EfficientNet-Lite0");
-    let cfg = TrackerConfig::default();
-    let ex = FeatureExtractor::load(&paths, cfg.features.clone()).expect("backbone");
-    println!("track bench: {FRAMES} real frames per size, {threads} threads, default config");
     println!(
-        "{:>9} {:>6} {:>13} {:>13} {:>16} {:>14} {:>14}",
+        "track bench: {FRAMES} real frames (DAVIS blackswan), {threads} threads, both passes, median of {RUNS}"
+    );
+    println!(
+        "{:>16} {:>9} {:>6} {:>12} {:>12} {:>12} {:>13} {:>15}",
+        "config",
         "size",
         "seeds",
         "backbone ms",
@@ -74,41 +95,78 @@ fn main() {
         "tracking ms",
         "total ms/frame"
     );
-    for (w, h) in [(640u32, 480u32), (854, 480)] {
-        let imgs = frames(w, h);
-        let store = FeatureStore::memory();
-        let mut backbone = Vec::new();
-        for (i, img) in imgs.iter().enumerate() {
-            let t = Instant::now();
-            let f = ex.extract(img).expect("descriptors");
-            backbone.push(t.elapsed().as_secs_f64() * 1e3);
-            store.put(i as u32, &f).expect("store");
-        }
-        let bb = median(backbone[1..].to_vec());
-        let maps: Vec<Arc<FrameFeatures>> = (0..FRAMES as u32)
-            .map(|i| store.load(i).expect("stored"))
-            .collect();
-        let get = |f: u32| Ok(maps[f as usize].clone());
-        let order: Vec<u32> = (0..FRAMES as u32).collect();
-        for n in [1usize, 10, 100] {
-            let s = seeds(n, w, h);
-            let t = Instant::now();
-            let (_, pt) =
-                run_pass(&order, &s, &get, (w, h), &cfg.propagation, &|| {}).expect("pass");
-            let wall = t.elapsed().as_secs_f64() * 1e3 / (FRAMES - 1) as f64;
-            let frames = pt.frames.saturating_sub(1).max(1) as f64;
-            let per_seed =
-                (pt.propagate_ms + pt.output_ms + pt.reacquire_ms) / pt.track_frames.max(1) as f64;
-            println!(
-                "{:>9} {:>6} {:>13.1} {:>13.1} {:>16.3} {:>14.1} {:>14.1}",
-                format!("{w}x{h}"),
-                n,
-                bb,
-                pt.affinity_ms / frames,
-                per_seed,
-                wall,
-                bb + wall
-            );
+    let configs = [
+        ("default", FeatureConfig::default()),
+        (
+            "analysis<=640",
+            FeatureConfig {
+                max_side: Some(640),
+                ..FeatureConfig::default()
+            },
+        ),
+    ];
+    for (name, fc) in configs {
+        let cfg = TrackerConfig {
+            features: fc,
+            ..TrackerConfig::default()
+        };
+        let ex = FeatureExtractor::load(&paths, cfg.features.clone()).expect("backbone");
+        for (w, h) in [(854u32, 480u32), (640, 480)] {
+            let imgs = frames(w, h);
+            let mut backbone = Vec::new();
+            let mut store = FeatureStore::memory();
+            for run in 0..=RUNS {
+                store = FeatureStore::memory();
+                let mut t = Timings::default();
+                let it = imgs.iter().enumerate().map(|(i, f)| Ok((i as u32, f.clone())));
+                let s = Instant::now();
+                compute_features(it, &ex, &store, &mut t, &|| {}).expect("descriptors");
+                if run > 0 {
+                    backbone.push(s.elapsed().as_secs_f64() * 1e3 / FRAMES as f64);
+                }
+            }
+            let bb = median(backbone);
+            let mut per_frame = Vec::new();
+            for n in [1usize, 100] {
+                let pass = seed_refs(seeds(n, w, h));
+                let (mut wall, mut aff) = (Vec::new(), Vec::new());
+                for run in 0..=RUNS {
+                    let mut t = Timings::default();
+                    let s = Instant::now();
+                    track_all(
+                        &pass,
+                        FRAMES as u32,
+                        &store,
+                        (w, h),
+                        &cfg.propagation,
+                        &mut t,
+                        &|| {},
+                    )
+                    .expect("passes");
+                    if run > 0 {
+                        wall.push(s.elapsed().as_secs_f64() * 1e3 / FRAMES as f64);
+                        aff.push((t.forward.affinity_ms + t.backward.affinity_ms) / FRAMES as f64);
+                    }
+                }
+                let wall = median(wall);
+                per_frame.push(wall);
+                let per_seed = if n > 1 {
+                    format!("{:.3}", (wall - per_frame[0]) / (n - 1) as f64)
+                } else {
+                    "-".into()
+                };
+                println!(
+                    "{:>16} {:>9} {:>6} {:>12.1} {:>12.1} {:>12} {:>13.1} {:>15.1}",
+                    name,
+                    format!("{w}x{h}"),
+                    n,
+                    bb,
+                    median(aff),
+                    per_seed,
+                    wall,
+                    bb + wall
+                );
+            }
         }
     }
 }

@@ -153,7 +153,10 @@ fn valid_range(w: usize, dx: isize) -> (usize, usize) {
 /// `acc[(dx + r) * w + x] = <target(y, x), memory(yy, x + dx)>` for every `dx` in `-r..=r`.
 ///
 /// Channel-major planes make each channel's contribution a row-times-shifted-row product that
-/// the compiler vectorises; the accumulator (window × row) stays in L1.
+/// the compiler vectorises; the accumulator (window × row) stays in L1. Compiled again for
+/// AVX2+FMA (picked at run time: the release build targets baseline x86-64, which has neither)
+/// — twice the lanes and one instruction per multiply-add, about half the affinity's time.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn correlate_rows(
     target: &FrameFeatures,
     memory: &FrameFeatures,

@@ -71,33 +71,68 @@ impl Timings {
 
 /// Phase 1: descriptors of every frame into `store` (frames already there are not recomputed).
 /// `frames` yields `(frame number, image)` in order.
+///
+/// Frames go through the backbone as many at a time as the rayon pool has threads, each on one
+/// thread: EfficientNet's depthwise convolutions and small late layers do not split across
+/// tract's matmul threads, so whole frames in parallel keep both cores busy (measured: 87 →
+/// ~60 ms per 640-wide frame on 2 cores).
 pub fn compute_features(
     frames: impl Iterator<Item = Result<(u32, RgbImage)>>,
     extractor: &FeatureExtractor,
     store: &FeatureStore,
     timings: &mut Timings,
-    on_frame: &dyn Fn(),
+    on_frame: &(dyn Fn() + Sync),
 ) -> Result<u32> {
+    use rayon::prelude::*;
+    use tract_linalg::multithread::{Executor, multithread_tract_scope};
+    let batch_len = rayon::current_num_threads().max(1);
     let mut n = 0u32;
-    let mut t = Instant::now();
-    for item in frames {
-        let (frame, img) = item?;
-        timings.decode_ms += ms(t);
-        ensure!(frame == n, "frames out of order: got {frame}, expected {n}");
-        if store.get(frame)?.is_some() {
-            timings.cached_frames += 1;
-        } else {
-            let s = Instant::now();
-            let f = extractor
-                .extract(&img)
-                .with_context(|| format!("descriptors of frame {frame}"))?;
-            timings.backbone_ms += ms(s);
-            store.put(frame, &f)?;
+    let mut frames = frames.peekable();
+    while frames.peek().is_some() {
+        let t = Instant::now();
+        let mut batch = Vec::with_capacity(batch_len);
+        while batch.len() < batch_len {
+            let Some(item) = frames.next() else { break };
+            let (frame, img) = item?;
+            ensure!(
+                frame == n + batch.len() as u32,
+                "frames out of order: got {frame}, expected {}",
+                n + batch.len() as u32
+            );
+            if store.get(frame)?.is_some() {
+                timings.cached_frames += 1;
+                batch.push((frame, None));
+            } else {
+                batch.push((frame, Some(img)));
+            }
         }
-        n += 1;
-        timings.frames += 1;
-        on_frame();
-        t = Instant::now();
+        timings.decode_ms += ms(t);
+        let s = Instant::now();
+        let computed: Vec<Result<(u32, Option<FrameFeatures>)>> = batch
+            .into_par_iter()
+            .map(|(frame, img)| {
+                let Some(img) = img else {
+                    return Ok((frame, None));
+                };
+                let f = multithread_tract_scope(Executor::SingleThread, || extractor.extract(&img))
+                    .with_context(|| format!("descriptors of frame {frame}"))?;
+                Ok((frame, Some(f)))
+            })
+            .collect();
+        let mut any = false;
+        for c in computed {
+            let (_, f) = c?;
+            any |= f.is_some();
+            n += 1;
+            timings.frames += 1;
+            on_frame();
+            if let Some(f) = f {
+                store.put(n - 1, &f)?;
+            }
+        }
+        if any {
+            timings.backbone_ms += ms(s);
+        }
     }
     ensure!(n > 0, "the video has no frames");
     Ok(n)
@@ -117,9 +152,15 @@ pub fn track_all(
     let get = |f: u32| -> Result<Arc<FrameFeatures>> { store.load(f) };
     let forward: Vec<u32> = (0..num_frames).collect();
     let backward: Vec<u32> = (0..num_frames).rev().collect();
-    let (fw, tf) = run_pass(&forward, &pass_seeds, &get, out_size, p, on_frame)?;
+    // The passes are independent: run together, the serial parts of one (feature loads, mask
+    // encoding) overlap the parallel parts of the other.
+    let (fwd, bwd) = rayon::join(
+        || run_pass(&forward, &pass_seeds, &get, out_size, p, on_frame),
+        || run_pass(&backward, &pass_seeds, &get, out_size, p, on_frame),
+    );
+    let (fw, tf) = fwd?;
+    let (bw, tb) = bwd?;
     timings.forward = tf;
-    let (bw, tb) = run_pass(&backward, &pass_seeds, &get, out_size, p, on_frame)?;
     timings.backward = tb;
     let mut tracks = Vec::with_capacity(2 * seeds.len());
     for (i, ((sref, _), (f, b))) in seeds.iter().zip(fw.into_iter().zip(bw)).enumerate() {
