@@ -29,7 +29,7 @@ fn main() -> Result<()> {
     );
     println!("|---|---|---|---|---|---|---|---|---|");
     for (name, threads, max_sam) in [
-        ("default (2 threads, ≤24 SAM frames)", 2, 24),
+        ("default (2 threads, ≤40 SAM frames)", 2, 40),
         ("1 thread, ≤24 SAM frames", 1, 24),
         ("2 threads, ≤48 SAM frames", 2, 48),
     ] {

@@ -118,7 +118,10 @@ fn main() {
             for run in 0..=RUNS {
                 store = FeatureStore::memory();
                 let mut t = Timings::default();
-                let it = imgs.iter().enumerate().map(|(i, f)| Ok((i as u32, f.clone())));
+                let it = imgs
+                    .iter()
+                    .enumerate()
+                    .map(|(i, f)| Ok((i as u32, f.clone())));
                 let s = Instant::now();
                 compute_features(it, &ex, &store, &mut t, &|| {}).expect("descriptors");
                 if run > 0 {

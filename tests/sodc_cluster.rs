@@ -1,7 +1,7 @@
 //! SODC step 3 on hand-built track sets: the paper's Figure 3 and the min-samples readings.
 
 use showtell::primitives::BBox;
-use showtell::sodc::cluster::{ClusterParams, Discard, MinSamples, cluster};
+use showtell::sodc::cluster::{ClusterParams, Discard, MinSamples, TrackSimilarity, cluster};
 use showtell::sodc::track::{Direction, SeedRef, Track, TrackPoint, TrackSet, VideoRef};
 
 const T: u32 = 60;
@@ -260,4 +260,46 @@ fn assembly_votes_masks_and_ignores_a_track_that_jumped() {
     // A track set whose mask size disagrees with the video is refused before clustering.
     set.tracks[0].points[0].mask = Some(Mask::new(10, 10).to_coco());
     assert!(cluster(&set, &ClusterParams::default()).is_err());
+}
+
+#[test]
+fn overlap_similarity_groups_short_pieces_of_one_track_but_not_two_objects() {
+    // One object along path A: a whole-video track and two short pieces of it (a weak
+    // tracker's); a second object along path B with one whole track and one piece.
+    let a = |t: u32| BBox::new(50.0 + 3.0 * t as f32, 100.0, 110.0 + 3.0 * t as f32, 160.0);
+    let b = |t: u32| BBox::new(500.0 - 3.0 * t as f32, 350.0, 560.0 - 3.0 * t as f32, 410.0);
+    let tracks = vec![
+        track(0, 5, 0..T, a),
+        track(1, 20, 14..26, a),
+        track(2, 40, 36..44, a),
+        track(3, 8, 0..T, b),
+        track(4, 30, 25..35, b),
+    ];
+    let set = TrackSet::new(video(), "pieces", tracks);
+    // Jaccard (the paper's): a 12-frame piece against a 60-frame track is 0.2 → all noise.
+    let jac = cluster(&set, &ClusterParams::default()).unwrap();
+    assert!(jac.objects.is_empty(), "{:?}", jac.objects);
+    let ov = cluster(
+        &set,
+        &ClusterParams {
+            track_similarity: TrackSimilarity::Overlap { min_shared: 3 },
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut groups: Vec<Vec<u32>> = ov
+        .objects
+        .iter()
+        .map(|o| {
+            let mut t: Vec<u32> = o
+                .units
+                .iter()
+                .flat_map(|&u| ov.units[u as usize].tracks.clone())
+                .collect();
+            t.sort_unstable();
+            t
+        })
+        .collect();
+    groups.sort();
+    assert_eq!(groups, vec![vec![0, 1, 2], vec![3, 4]]);
 }

@@ -46,16 +46,35 @@ pub enum NoisePolicy {
     Ignore,
 }
 
+/// How step 3c compares two cluster tracks' element sets.
+///
+/// `Jaccard` is the paper's. With a weak tracker, tracks of one object are short pieces of
+/// different lengths: a 12-frame track that agrees with a 100-frame one wherever both exist has
+/// Jaccard ≤ 0.12 and stays noise. `Overlap` (|A ∩ B| / min(|A|, |B|), with at least
+/// `min_shared` common elements) groups such pieces; two objects still never share an element,
+/// since step 3a gives their boxes different labels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackSimilarity {
+    #[default]
+    Jaccard,
+    Overlap {
+        min_shared: usize,
+    },
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct ClusterParams {
     /// Step 3a eps on 1 − IoU (paper: 0.4).
     pub frame_eps: f64,
     pub min_samples: MinSamples,
-    /// Step 3c eps on 1 − Jaccard (paper: 0.4).
+    /// Step 3c eps on 1 − similarity (paper: 0.4, on Jaccard).
     pub track_eps: f64,
     /// Step 3c min samples (paper: 2).
     pub track_min_samples: usize,
+    /// Step 3c's similarity (paper: Jaccard).
+    pub track_similarity: TrackSimilarity,
     /// Treat a seed's forward and backward tracks as one cluster track.
     ///
     /// The two halves of one seed overlap only at the seed frame, so their Jaccard is ≈ 1/T:
@@ -82,6 +101,7 @@ impl Default for ClusterParams {
             min_samples: MinSamples::PaperPerFrame,
             track_eps: 0.4,
             track_min_samples: 2,
+            track_similarity: TrackSimilarity::Jaccard,
             join_directions: true,
             noise: NoisePolicy::Distinct,
             min_group_tracks: 2,
@@ -256,11 +276,23 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
                     .zip(rb)
                     .map(|(x, y)| (x & y).count_ones() as usize)
                     .sum();
-                let union = sizes[a] + sizes[b] - inter;
-                let j = if union == 0 {
-                    0.0
-                } else {
-                    inter as f64 / union as f64
+                let j = match params.track_similarity {
+                    TrackSimilarity::Jaccard => {
+                        let union = sizes[a] + sizes[b] - inter;
+                        if union == 0 {
+                            0.0
+                        } else {
+                            inter as f64 / union as f64
+                        }
+                    }
+                    TrackSimilarity::Overlap { min_shared } => {
+                        let m = sizes[a].min(sizes[b]);
+                        if m == 0 || inter < min_shared.max(1) {
+                            0.0
+                        } else {
+                            inter as f64 / m as f64
+                        }
+                    }
                 };
                 if j >= j_min - 1e-12 && sizes[a] > 0 && sizes[b] > 0 {
                     nb.push(b as u32);

@@ -80,6 +80,9 @@ pub struct SeedArgs {
     /// `hands`: crop side in hand sizes.
     #[arg(long, default_value_t = HandsConfig::default().crop_scale)]
     pub crop_scale: f32,
+    /// `hands`: box-prompt rounds that grow a part-of-object mask to the whole object (0: off).
+    #[arg(long, default_value_t = HandsConfig::default().refine_steps)]
+    pub refine_steps: usize,
     /// `hands`: grasp-geometry score a hand needs to be a candidate (0..1).
     #[arg(long, default_value_t = HandsConfig::default().grasp.min_score)]
     pub min_grasp_score: f32,
@@ -104,6 +107,7 @@ pub fn run_seed(a: SeedArgs) -> Result<()> {
                 sam_every: a.sam_every.max(1),
                 sam_input: a.sam_input,
                 crop_scale: a.crop_scale,
+                refine_steps: a.refine_steps,
                 threads: a.threads.max(1),
                 frames: a.frames.clone(),
                 sam_frames: a.sam_frames.clone(),

@@ -63,6 +63,11 @@ pub struct HandsConfig {
     pub min_crop: u32,
     /// Decoder calls per gripping hand (one per positive grip point).
     pub prompts_per_hand: usize,
+    /// Box-prompt rounds after the best point mask: the mask's box grown by `refine_grow` of its
+    /// size on each side, with the grip point and the hand negatives. A point at the grip often
+    /// gives one part of an assembly (a plate, a handle); the box takes in the rest of it.
+    pub refine_steps: usize,
+    pub refine_grow: f32,
     pub threads: usize,
     pub max_hands: usize,
     /// Only these source frames are read at all (default: every frame of the sequence).
@@ -77,12 +82,14 @@ impl Default for HandsConfig {
             grasp: GraspRules::default(),
             masks: MaskRules::default(),
             min_grip_contrast: 0.06,
-            max_sam_frames: 24,
+            max_sam_frames: 40,
             sam_every: 1,
             sam_input: SamInput::Crop,
             crop_scale: 4.0,
             min_crop: 256,
             prompts_per_hand: 2,
+            refine_steps: 2,
+            refine_grow: 0.3,
             threads: 2,
             max_hands: 2,
             frames: None,
@@ -380,6 +387,48 @@ impl HandsSeeder {
                             }
                         }
                         Err(r) => out.rejected.push((i, r)),
+                    }
+                }
+                if let Some(b) = best.as_mut() {
+                    for _ in 0..self.cfg.refine_steps {
+                        let Some(mb) = b.mask.bbox() else { break };
+                        let (gx, gy) = (
+                            self.cfg.refine_grow * mb.width(),
+                            self.cfg.refine_grow * mb.height(),
+                        );
+                        let bx = BBox::new(
+                            (mb.x0 - gx).max(region.x0) - region.x0,
+                            (mb.y0 - gy).max(region.y0) - region.y0,
+                            (mb.x1 + gx).min(region.x1) - region.x0,
+                            (mb.y1 + gy).min(region.y1) - region.y0,
+                        );
+                        let mut prompts = vec![
+                            Prompt::Box(bx),
+                            Prompt::Point {
+                                x: b.prompt[0] - region.x0,
+                                y: b.prompt[1] - region.y0,
+                                foreground: true,
+                            },
+                        ];
+                        prompts.extend_from_slice(&neg);
+                        let t = Instant::now();
+                        let sm = self.sam.decode(&emb, &prompts, None)?;
+                        out.decode_time += t.elapsed();
+                        out.decodes += 1;
+                        let mask = paste(&sm.mask, rx, ry, w, h);
+                        // Only a mask that grew and that the rules still accept replaces it.
+                        if mask.area() as f32 <= 1.1 * b.mask.area() as f32 {
+                            break;
+                        }
+                        match grasp::judge(&mask, &ctx, sm.iou, &self.cfg.masks) {
+                            Ok(stats) => {
+                                b.score = sm.iou * (1.0 - stats.on_hand) * (0.5 + 0.5 * g.score);
+                                b.mask = mask;
+                                b.predicted_iou = sm.iou;
+                                b.stats = stats;
+                            }
+                            Err(_) => break,
+                        }
                     }
                 }
                 out.accepted.extend(best);

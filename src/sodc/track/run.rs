@@ -38,6 +38,8 @@ pub struct Timings {
     pub backbone_ms: f64,
     pub forward: PassTimings,
     pub backward: PassTimings,
+    /// Wall time of both passes (they run at the same time, so their own times overlap).
+    pub passes_ms: f64,
     pub total_ms: f64,
 }
 
@@ -50,12 +52,14 @@ impl Timings {
         let computed = self.frames - self.cached_frames;
         format!(
             "{} frames ({} from the feature cache): decode {:.1} ms/frame, backbone {:.1} ms/frame computed; \
-             {} pass-frames: affinity {:.1} ms, feature load {:.1} ms; {} track-frames: propagation {:.3} ms, \
+             both passes {:.1} ms/frame wall; {} pass-frames (run two at a time): affinity {:.1} ms, feature load {:.1} ms; \
+             {} track-frames: propagation {:.3} ms, \
              mask+RLE {:.3} ms, re-acquisition {:.3} ms ({} re-acquired); total {:.1} s",
             self.frames,
             self.cached_frames,
             per(self.decode_ms, self.frames),
             per(self.backbone_ms, computed),
+            per(self.passes_ms, self.frames),
             all.frames,
             per(all.affinity_ms, all.frames),
             per(all.features_ms, all.frames),
@@ -154,10 +158,12 @@ pub fn track_all(
     let backward: Vec<u32> = (0..num_frames).rev().collect();
     // The passes are independent: run together, the serial parts of one (feature loads, mask
     // encoding) overlap the parallel parts of the other.
+    let wall = Instant::now();
     let (fwd, bwd) = rayon::join(
         || run_pass(&forward, &pass_seeds, &get, out_size, p, on_frame),
         || run_pass(&backward, &pass_seeds, &get, out_size, p, on_frame),
     );
+    timings.passes_ms = ms(wall);
     let (fw, tf) = fwd?;
     let (bw, tb) = bwd?;
     timings.forward = tf;
