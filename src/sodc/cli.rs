@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use super::assemble::{AssembleParams, assemble};
 use super::cluster::{ClusterParams, MinSamples, NoisePolicy, cluster};
 use super::dataset::{InputRef, WriteOptions, write_dataset};
-use super::metrics::{MetricParams, evaluate};
+use super::metrics::{MetricParams, annotation_gt, evaluate, label_box_iou};
 use super::oracle::{OracleConfig, gt_boxes, oracle_seeds, oracle_tracks};
 use super::review::{ReviewOp, parse_drop_frames, parse_merge, parse_split, review};
 use super::track::TrackSet;
@@ -31,7 +31,8 @@ pub enum SodcCommand {
     Review(ReviewArgs),
     /// Oracle seeds and tracks from a synthetic video's ground truth (with simulated errors).
     Oracle(OracleArgs),
-    /// Score a dataset against synthetic ground truth: box precision, recall, identity.
+    /// Score a dataset against synthetic ground truth or a hand-checked box annotation: box
+    /// precision, recall, identity.
     Eval(SodcEvalArgs),
     /// Step 2: track every seed forwards and backwards through the whole video.
     Track(super::track::cli::TrackArgs),
@@ -128,8 +129,12 @@ pub struct SodcEvalArgs {
     #[arg(long)]
     pub dataset: PathBuf,
     /// `gt.json` of the synthetic demonstration the dataset was made from.
+    #[arg(long, conflicts_with = "boxes", required_unless_present = "boxes")]
+    pub gt: Option<PathBuf>,
+    /// A hand-checked box annotation of the real clip (showtell-box-annotation/1): scores only
+    /// the annotated frames the dataset has, and prints each object's mean box IoU.
     #[arg(long)]
-    pub gt: PathBuf,
+    pub boxes: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
 }
@@ -219,6 +224,7 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
         video: Some(input_ref(&a.frames)?),
         tracks: Some(input_ref(&a.tracks)?),
         jpeg_quality: None,
+        sampling: None,
     };
     let frames = source.map(|f| f.map_err(anyhow::Error::from));
     let m = write_dataset(&a.out, frames, &set, &c, &asm, &opts)?;
@@ -287,12 +293,63 @@ fn run_oracle(a: OracleArgs) -> Result<()> {
 }
 
 fn run_eval(a: SodcEvalArgs) -> Result<()> {
-    let gt = crate::synth::GroundTruth::load(&a.gt)?;
-    let items = dataset_items(&a.dataset)?;
-    let m = evaluate(&items, &gt_boxes(&gt), &MetricParams::default());
+    let mut items = dataset_items(&a.dataset)?;
+    let (gt, names) = match (&a.gt, &a.boxes) {
+        (Some(g), _) => (gt_boxes(&crate::synth::GroundTruth::load(g)?), None),
+        (None, Some(b)) => {
+            let ann = super::seed::score::BoxAnnotation::load(b)?;
+            let mp = a.dataset.join("manifest.json");
+            let manifest: super::dataset::Manifest = util::read_json(&mp)?;
+            let gt = annotation_gt(
+                &ann,
+                manifest.sampling.as_ref(),
+                (manifest.width, manifest.height),
+            );
+            anyhow::ensure!(
+                !gt.is_empty(),
+                "none of the {} annotated frames of {} is a frame of the dataset {} \
+                 (its manifest.json has {} frames{})",
+                ann.frames.len(),
+                b.display(),
+                a.dataset.display(),
+                manifest.num_frames,
+                if manifest.sampling.is_some() {
+                    ", sampled from the source"
+                } else {
+                    ""
+                }
+            );
+            // Only annotated frames can be scored.
+            let annotated: std::collections::BTreeSet<u32> = gt.iter().map(|g| g.frame).collect();
+            items.retain(|it| annotated.contains(&it.frame));
+            (gt, Some(ann.objects))
+        }
+        (None, None) => {
+            anyhow::bail!("give --gt (synthetic ground truth) or --boxes (an annotation)")
+        }
+    };
+    let m = evaluate(&items, &gt, &MetricParams::default());
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&m)?);
+        let ious: Vec<serde_json::Value> = label_box_iou(&items, &gt, &m)
+            .into_iter()
+            .map(|(l, o, n, iou)| serde_json::json!({"label": l, "object": o, "items": n, "mean_box_iou": iou}))
+            .collect();
+        let mut v = serde_json::to_value(&m)?;
+        v["label_box_iou"] = serde_json::Value::Array(ious);
+        println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
+        if let Some(names) = &names {
+            let frames: std::collections::BTreeSet<u32> = gt.iter().map(|g| g.frame).collect();
+            println!(
+                "{} annotated frames in the dataset, {} dataset boxes on them",
+                frames.len(),
+                items.len()
+            );
+            for (l, o, n, iou) in label_box_iou(&items, &gt, &m) {
+                let name = names.get(o as usize).map_or("?", |s| s.as_str());
+                println!("  object_{l} = {name}: {n} boxes, mean box IoU {iou:.3}");
+            }
+        }
         println!(
             "precision {:.3}  recall {:.3}  purity {:.3}  found once {}/{}  split {:?}  missed {:?}  distractor labels {:?}  unmatched labels {:?}  -> {}",
             m.precision,

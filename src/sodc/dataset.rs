@@ -70,6 +70,10 @@ pub struct Manifest {
     /// Review operations applied since consolidation, in order.
     #[serde(default)]
     pub review: Vec<String>,
+    /// Which source frames the dataset's frames are (absent: the source's own frames), so the
+    /// dataset can be scored against an annotation of the source video.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sampling: Option<crate::sodc::seed::Sampling>,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -79,6 +83,7 @@ pub struct WriteOptions {
     pub tracks: Option<InputRef>,
     /// JPEG quality of `images/`.
     pub jpeg_quality: Option<u8>,
+    pub sampling: Option<crate::sodc::seed::Sampling>,
 }
 
 /// Everything steps 3–4 decided, saved for review.
@@ -159,6 +164,7 @@ pub fn write_dataset(
         tracks_total: set.tracks.len(),
         cluster_tracks_discarded: c.units.iter().filter(|u| u.discard.is_some()).count(),
         review: Vec::new(),
+        sampling: opts.sampling.clone(),
     };
     write_review(
         root,

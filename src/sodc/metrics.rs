@@ -6,6 +6,8 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use super::assemble::DatasetItem;
+use super::seed::Sampling;
+use super::seed::score::BoxAnnotation;
 use crate::primitives::BBox;
 
 /// One ground-truth object in one frame.
@@ -205,6 +207,67 @@ pub fn evaluate(items: &[DatasetItem], gt: &[GtBox], p: &MetricParams) -> Datase
     }
 }
 
+/// A hand-checked box annotation of a real clip as ground truth for [`evaluate`]: its frames
+/// mapped to dataset positions through `sampling` (annotated frames that were not read are left
+/// out), its boxes scaled to the dataset's `size`. Every annotated object is a manipulated one.
+pub fn annotation_gt(
+    ann: &BoxAnnotation,
+    sampling: Option<&Sampling>,
+    size: (u32, u32),
+) -> Vec<GtBox> {
+    let (sx, sy) = (
+        size.0 as f32 / ann.width as f32,
+        size.1 as f32 / ann.height as f32,
+    );
+    let mut gt = Vec::new();
+    for f in &ann.frames {
+        let frame = match sampling {
+            Some(s) => match s.position(f.frame) {
+                Some(p) => p,
+                None => continue,
+            },
+            None => f.frame,
+        };
+        for (name, b) in &f.boxes {
+            let Some(object) = ann.objects.iter().position(|o| o == name) else {
+                continue;
+            };
+            gt.push(GtBox {
+                frame,
+                object: object as u32,
+                bbox: BBox::new(b[0], b[1], b[2], b[3]).scale(sx, sy),
+                visible_fraction: 1.0,
+                manipulated: true,
+            });
+        }
+    }
+    gt
+}
+
+/// Mean box IoU of each matched label's items with its object's GT box, over the frames that
+/// have GT (a frame where the object has no GT box is left out): `(label, object, items, mean)`.
+pub fn label_box_iou(
+    items: &[DatasetItem],
+    gt: &[GtBox],
+    m: &DatasetMetrics,
+) -> Vec<(u32, u32, usize, f64)> {
+    let boxes: BTreeMap<(u32, u32), BBox> =
+        gt.iter().map(|g| ((g.frame, g.object), g.bbox)).collect();
+    m.labels
+        .iter()
+        .filter_map(|l| {
+            let o = l.object?;
+            let ious: Vec<f64> = items
+                .iter()
+                .filter(|it| it.label == l.label)
+                .filter_map(|it| boxes.get(&(it.frame, o)).map(|b| b.iou(&it.bbox) as f64))
+                .collect();
+            let mean = ious.iter().sum::<f64>() / ious.len().max(1) as f64;
+            Some((l.label, o, ious.len(), mean))
+        })
+        .collect()
+}
+
 /// 0/0 counts as 1: nothing claimed is nothing wrong, nothing to find is nothing missed.
 fn ratio(a: usize, b: usize) -> f64 {
     if b == 0 { 1.0 } else { a as f64 / b as f64 }
@@ -256,5 +319,51 @@ mod tests {
         assert_eq!(m.distractor_labels, vec![2]);
         assert!(!m.meets_bar());
         assert!((m.purity - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn annotation_maps_source_frames_and_scales_boxes() {
+        let ann = BoxAnnotation {
+            format: crate::sodc::seed::score::BOX_ANNOTATION_FORMAT.into(),
+            video: "clip.mp4".into(),
+            video_sha256: String::new(),
+            width: 1280,
+            height: 720,
+            method: "test".into(),
+            objects: vec!["kettle".into(), "mug".into()],
+            frames: [0u32, 12, 13]
+                .into_iter()
+                .map(|frame| crate::sodc::seed::score::AnnotatedFrame {
+                    frame,
+                    boxes: [("mug".to_string(), [640.0, 360.0, 1280.0, 720.0])].into(),
+                    held: None,
+                })
+                .collect(),
+        };
+        // Read at 10 of 24 fps: source frames 0, 2, 5, 7, 10, 12, 14, …; 13 was not read.
+        let sampling = Sampling {
+            fps: Some(10.0),
+            max_side: Some(640),
+            source_frames: vec![0, 2, 5, 7, 10, 12, 14],
+            source_size: [1280, 720],
+        };
+        let g = annotation_gt(&ann, Some(&sampling), (640, 360));
+        assert_eq!(g.len(), 2);
+        assert_eq!((g[0].frame, g[1].frame), (0, 5));
+        assert_eq!(g[1].object, 1);
+        assert_eq!(g[1].bbox, BBox::new(320.0, 180.0, 640.0, 360.0));
+        // A dataset box at half the IoU on one frame, exact on the other: mean 0.75.
+        let items = vec![
+            item(0, 0, BBox::new(320.0, 180.0, 640.0, 360.0)),
+            item(5, 0, BBox::new(320.0, 180.0, 480.0, 360.0)),
+        ];
+        let m = evaluate(&items, &g, &MetricParams::default());
+        assert_eq!(label_box_iou(&items, &g, &m), vec![(0, 1, 2, 0.75)]);
+        // Without sampling the annotation's own frame numbers are the dataset's.
+        let g = annotation_gt(&ann, None, (1280, 720));
+        assert_eq!(
+            g.iter().map(|g| g.frame).collect::<Vec<_>>(),
+            vec![0, 12, 13]
+        );
     }
 }

@@ -236,6 +236,7 @@ pub fn run_pipeline(
             sha256: track_key.clone(),
         }),
         jpeg_quality: None,
+        sampling: Some(sv.sampling.clone()),
     };
     let manifest = write_dataset(out, frames, &tracks, &c, &asm, &opts)?;
     super::seed::sheet::write_seed_sheet(&seeds, &sv, 24, &out.join("review/seeds.png"))?;

@@ -38,7 +38,8 @@ pub struct Timings {
     pub backbone_ms: f64,
     pub forward: PassTimings,
     pub backward: PassTimings,
-    /// Wall time of both passes (they run at the same time, so their own times overlap).
+    /// Wall time of the passes (`track_all` runs its two at the same time, so their own times
+    /// overlap).
     pub passes_ms: f64,
     pub total_ms: f64,
 }
@@ -52,7 +53,7 @@ impl Timings {
         let computed = self.frames - self.cached_frames;
         format!(
             "{} frames ({} from the feature cache): decode {:.1} ms/frame, backbone {:.1} ms/frame computed; \
-             both passes {:.1} ms/frame wall; {} pass-frames (run two at a time): affinity {:.1} ms, feature load {:.1} ms; \
+             passes {:.1} ms/frame wall; {} pass-frames: affinity {:.1} ms, feature load {:.1} ms; \
              {} track-frames: propagation {:.3} ms, \
              mask+RLE {:.3} ms, re-acquisition {:.3} ms ({} re-acquired); total {:.1} s",
             self.frames,

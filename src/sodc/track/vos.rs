@@ -76,10 +76,12 @@ pub fn track_folder(
         score: 1.0,
     };
     let get = |f: u32| store.load(f);
+    let wall = std::time::Instant::now();
     let (points, pass) = run_pass(&order, &[seed], &get, (w, h), &cfg.propagation, &|| {
         pb.inc(1)
     })?;
     pb.finish_and_clear();
+    timings.passes_ms = wall.elapsed().as_secs_f64() * 1e3;
     timings.forward = pass;
     let masks = masks_of(&points[0], num, (w, h))?;
     timings.total_ms = start.elapsed().as_secs_f64() * 1e3;
