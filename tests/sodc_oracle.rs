@@ -5,7 +5,7 @@ use showtell::sodc::assemble::{AssembleParams, assemble};
 use showtell::sodc::cluster::{ClusterParams, cluster};
 use showtell::sodc::metrics::{MetricParams, evaluate};
 use showtell::sodc::oracle::{OracleConfig, gt_boxes, oracle_seeds, oracle_tracks};
-use showtell::synth::{DemoConfig, FrameFormat, Preset, presets::plan};
+use showtell::synth::{DemoConfig, FrameFormat, Preset};
 
 fn run(preset: Preset, seed: u64) -> showtell::sodc::metrics::DatasetMetrics {
     let cfg = DemoConfig {
@@ -16,7 +16,6 @@ fn run(preset: Preset, seed: u64) -> showtell::sodc::metrics::DatasetMetrics {
     };
     let dir = tempfile::tempdir().unwrap();
     let gt = showtell::synth::write_demo(&cfg, &dir.path().join("d"), None).unwrap();
-    let _ = plan;
     let ocfg = OracleConfig {
         seed,
         ..OracleConfig::default()
