@@ -355,32 +355,40 @@ impl HandsSeeder {
                         foreground: false,
                     })
                     .collect();
+                // One decoder call: `prompts` (crop coordinates) plus the hand negatives; the
+                // mask comes back pasted at frame size with SAM's predicted IoU.
+                let decode =
+                    |out: &mut FrameSegments, mut prompts: Vec<Prompt>| -> Result<(f32, Mask)> {
+                        prompts.extend_from_slice(&neg);
+                        let t = Instant::now();
+                        let sm = self.sam.decode(&emb, &prompts, None)?;
+                        out.decode_time += t.elapsed();
+                        out.decodes += 1;
+                        Ok((sm.iou, paste(&sm.mask, rx, ry, w, h)))
+                    };
+                let score_of =
+                    |iou: f32, on_hand: f32| iou * (1.0 - on_hand) * (0.5 + 0.5 * g.score);
+                let point = |xy: [f32; 2]| Prompt::Point {
+                    x: xy[0] - region.x0,
+                    y: xy[1] - region.y0,
+                    foreground: true,
+                };
                 let mut best: Option<GraspMask> = None;
                 for p in points.iter().filter(|p| inside(&p.xy)) {
-                    let mut prompts = vec![Prompt::Point {
-                        x: p.xy[0] - region.x0,
-                        y: p.xy[1] - region.y0,
-                        foreground: true,
-                    }];
-                    prompts.extend_from_slice(&neg);
+                    let (iou, mask) = decode(&mut out, vec![point(p.xy)])?;
                     let t = Instant::now();
-                    let sm = self.sam.decode(&emb, &prompts, None)?;
-                    out.decode_time += t.elapsed();
-                    out.decodes += 1;
-                    let t = Instant::now();
-                    let mask = paste(&sm.mask, rx, ry, w, h);
-                    let verdict = grasp::judge(&mask, &ctx, sm.iou, &self.cfg.masks);
+                    let verdict = grasp::judge(&mask, &ctx, iou, &self.cfg.masks);
                     out.judge_time += t.elapsed();
                     match verdict {
                         Ok(stats) => {
-                            let score = sm.iou * (1.0 - stats.on_hand) * (0.5 + 0.5 * g.score);
+                            let score = score_of(iou, stats.on_hand);
                             if best.as_ref().is_none_or(|b| score > b.score) {
                                 best = Some(GraspMask {
                                     hand: i,
                                     side: o.side,
                                     mask,
                                     score,
-                                    predicted_iou: sm.iou,
+                                    predicted_iou: iou,
                                     stats,
                                     prompt: p.xy,
                                 });
@@ -402,29 +410,19 @@ impl HandsSeeder {
                             (mb.x1 + gx).min(region.x1) - region.x0,
                             (mb.y1 + gy).min(region.y1) - region.y0,
                         );
-                        let mut prompts = vec![
-                            Prompt::Box(bx),
-                            Prompt::Point {
-                                x: b.prompt[0] - region.x0,
-                                y: b.prompt[1] - region.y0,
-                                foreground: true,
-                            },
-                        ];
-                        prompts.extend_from_slice(&neg);
-                        let t = Instant::now();
-                        let sm = self.sam.decode(&emb, &prompts, None)?;
-                        out.decode_time += t.elapsed();
-                        out.decodes += 1;
-                        let mask = paste(&sm.mask, rx, ry, w, h);
+                        let (iou, mask) = decode(&mut out, vec![Prompt::Box(bx), point(b.prompt)])?;
                         // Only a mask that grew and that the rules still accept replaces it.
                         if mask.area() as f32 <= 1.1 * b.mask.area() as f32 {
                             break;
                         }
-                        match grasp::judge(&mask, &ctx, sm.iou, &self.cfg.masks) {
+                        let t = Instant::now();
+                        let verdict = grasp::judge(&mask, &ctx, iou, &self.cfg.masks);
+                        out.judge_time += t.elapsed();
+                        match verdict {
                             Ok(stats) => {
-                                b.score = sm.iou * (1.0 - stats.on_hand) * (0.5 + 0.5 * g.score);
+                                b.score = score_of(iou, stats.on_hand);
                                 b.mask = mask;
-                                b.predicted_iou = sm.iou;
+                                b.predicted_iou = iou;
                                 b.stats = stats;
                             }
                             Err(_) => break,
