@@ -300,6 +300,18 @@ fn run_eval(a: SodcEvalArgs) -> Result<()> {
             let ann = super::seed::score::BoxAnnotation::load(b)?;
             let mp = a.dataset.join("manifest.json");
             let manifest: super::dataset::Manifest = util::read_json(&mp)?;
+            if let Some(v) = &manifest.video {
+                anyhow::ensure!(
+                    v.sha256 == ann.video_sha256,
+                    "{} annotates the video with SHA-256 {}, but the dataset {} was made from {} \
+                     (SHA-256 {})",
+                    b.display(),
+                    ann.video_sha256,
+                    a.dataset.display(),
+                    v.path,
+                    v.sha256
+                );
+            }
             let gt = annotation_gt(
                 &ann,
                 manifest.sampling.as_ref(),
@@ -322,7 +334,7 @@ fn run_eval(a: SodcEvalArgs) -> Result<()> {
             // Only annotated frames can be scored.
             let annotated: std::collections::BTreeSet<u32> = gt.iter().map(|g| g.frame).collect();
             items.retain(|it| annotated.contains(&it.frame));
-            (gt, Some(ann.objects))
+            (gt, Some((ann.objects, annotated.len())))
         }
         (None, None) => {
             anyhow::bail!("give --gt (synthetic ground truth) or --boxes (an annotation)")
@@ -338,11 +350,9 @@ fn run_eval(a: SodcEvalArgs) -> Result<()> {
         v["label_box_iou"] = serde_json::Value::Array(ious);
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        if let Some(names) = &names {
-            let frames: std::collections::BTreeSet<u32> = gt.iter().map(|g| g.frame).collect();
+        if let Some((names, frames)) = &names {
             println!(
-                "{} annotated frames in the dataset, {} dataset boxes on them",
-                frames.len(),
+                "{frames} annotated frames in the dataset, {} dataset boxes on them",
                 items.len()
             );
             for (l, o, n, iou) in label_box_iou(&items, &gt, &m) {
