@@ -316,18 +316,8 @@ pub fn render(model: &Model, vp: &ViewParams) -> (Sprite, ShadowSprite) {
         .collect();
     let anchor = [side as f32 * 0.5, side as f32 * 0.5];
     (
-        Sprite {
-            w: side,
-            h: side,
-            rgba,
-            anchor,
-        },
-        ShadowSprite {
-            w: side,
-            h: side,
-            alpha,
-            anchor,
-        },
+        Sprite::new(side, side, rgba, anchor),
+        ShadowSprite::new(side, side, alpha, anchor),
     )
 }
 

@@ -66,6 +66,55 @@ impl Canvas {
     }
 }
 
+/// Which 8×8 texel tiles of a sprite have any non-zero alpha, so that the (mostly transparent)
+/// corners of a placed sprite's bounding box cost one lookup per pixel instead of a bilinear
+/// sample. Tile `T` covers texels `8T − 1 ..= 8T + 7`: every texel a bilinear sample with
+/// integer part `ix` reads (`ix`, `ix + 1`) lies in tile `(ix + 1) / 8`, so a sample in an
+/// empty tile is exactly zero and skipping it changes no pixel.
+#[derive(Clone)]
+struct Occupancy {
+    tw: usize,
+    th: usize,
+    any: Vec<bool>,
+}
+
+impl Occupancy {
+    const SHIFT: u32 = 3;
+
+    fn new(w: u32, h: u32, alpha: impl Fn(usize) -> u8) -> Self {
+        let (w, h) = (w as usize, h as usize);
+        let (tw, th) = ((w >> Self::SHIFT) + 1, (h >> Self::SHIFT) + 1);
+        let mut any = vec![false; tw * th];
+        for y in 0..h {
+            for x in 0..w {
+                if alpha(y * w + x) == 0 {
+                    continue;
+                }
+                // Texel x lies in tiles x / 8 and (x + 1) / 8 (two of them when x ≡ 7 mod 8).
+                for ty in [y >> Self::SHIFT, (y + 1) >> Self::SHIFT] {
+                    for tx in [x >> Self::SHIFT, (x + 1) >> Self::SHIFT] {
+                        any[ty * tw + tx] = true;
+                    }
+                }
+            }
+        }
+        Self { tw, th, any }
+    }
+
+    /// Whether the bilinear sample whose top-left texel is `(ix, iy)` can be non-zero.
+    #[inline]
+    fn may_cover(&self, ix: i32, iy: i32) -> bool {
+        if ix < -1 || iy < -1 {
+            return false;
+        }
+        let (tx, ty) = (
+            ((ix + 1) as usize) >> Self::SHIFT,
+            ((iy + 1) as usize) >> Self::SHIFT,
+        );
+        tx < self.tw && ty < self.th && self.any[ty * self.tw + tx]
+    }
+}
+
 /// A pre-rendered view: premultiplied RGBA, pivot at `anchor` (sprite pixels).
 #[derive(Clone)]
 pub struct Sprite {
@@ -73,6 +122,7 @@ pub struct Sprite {
     pub h: u32,
     pub rgba: Vec<[u8; 4]>,
     pub anchor: [f32; 2],
+    occ: Occupancy,
 }
 
 /// Where a sprite goes: its anchor lands on `(cx, cy)`, scaled and rotated (radians, clockwise on
@@ -86,6 +136,18 @@ pub struct Placement {
 }
 
 impl Sprite {
+    pub fn new(w: u32, h: u32, rgba: Vec<[u8; 4]>, anchor: [f32; 2]) -> Self {
+        assert_eq!(rgba.len(), w as usize * h as usize, "sprite size");
+        let occ = Occupancy::new(w, h, |i| rgba[i][3]);
+        Self {
+            w,
+            h,
+            rgba,
+            anchor,
+            occ,
+        }
+    }
+
     #[inline]
     fn texel(&self, x: i32, y: i32) -> [f32; 4] {
         if x < 0 || y < 0 || x >= self.w as i32 || y >= self.h as i32 {
@@ -99,6 +161,9 @@ impl Sprite {
     #[inline]
     fn sample(&self, sx: f32, sy: f32) -> [f32; 4] {
         let (ix, iy, tx, ty) = split(sx - 0.5, sy - 0.5);
+        if !self.occ.may_cover(ix, iy) {
+            return [0.0; 4];
+        }
         let a = self.texel(ix, iy);
         let b = self.texel(ix + 1, iy);
         let c = self.texel(ix, iy + 1);
@@ -114,23 +179,25 @@ impl Sprite {
 
     /// Screen-space bounds of the placed sprite.
     pub fn bounds(&self, p: &Placement) -> [f32; 4] {
-        let (s, c) = p.angle.sin_cos();
-        let mut b = [f32::MAX, f32::MAX, f32::MIN, f32::MIN];
-        for (x, y) in [
-            (0.0, 0.0),
-            (self.w as f32, 0.0),
-            (0.0, self.h as f32),
-            (self.w as f32, self.h as f32),
-        ] {
-            let (dx, dy) = (
-                (x - self.anchor[0]) * p.scale,
-                (y - self.anchor[1]) * p.scale,
-            );
-            let (gx, gy) = (p.cx + c * dx - s * dy, p.cy + s * dx + c * dy);
-            b = [b[0].min(gx), b[1].min(gy), b[2].max(gx), b[3].max(gy)];
-        }
-        b
+        placed_bounds(self.w, self.h, self.anchor, p)
     }
+}
+
+/// Screen-space bounds of a `w × h` image pivoting at `anchor`, placed by `p`.
+fn placed_bounds(w: u32, h: u32, anchor: [f32; 2], p: &Placement) -> [f32; 4] {
+    let (s, c) = p.angle.sin_cos();
+    let mut b = [f32::MAX, f32::MAX, f32::MIN, f32::MIN];
+    for (x, y) in [
+        (0.0, 0.0),
+        (w as f32, 0.0),
+        (0.0, h as f32),
+        (w as f32, h as f32),
+    ] {
+        let (dx, dy) = ((x - anchor[0]) * p.scale, (y - anchor[1]) * p.scale);
+        let (gx, gy) = (p.cx + c * dx - s * dy, p.cy + s * dx + c * dy);
+        b = [b[0].min(gx), b[1].min(gy), b[2].max(gx), b[3].max(gy)];
+    }
+    b
 }
 
 /// Integer and fractional parts for bilinear sampling. Truncation after an offset replaces
@@ -208,12 +275,28 @@ pub struct ShadowSprite {
     pub h: u32,
     pub alpha: Vec<u8>,
     pub anchor: [f32; 2],
+    occ: Occupancy,
 }
 
 impl ShadowSprite {
+    pub fn new(w: u32, h: u32, alpha: Vec<u8>, anchor: [f32; 2]) -> Self {
+        assert_eq!(alpha.len(), w as usize * h as usize, "shadow size");
+        let occ = Occupancy::new(w, h, |i| alpha[i]);
+        Self {
+            w,
+            h,
+            alpha,
+            anchor,
+            occ,
+        }
+    }
+
     #[inline]
     fn sample(&self, sx: f32, sy: f32) -> f32 {
         let (ix, iy, tx, ty) = split(sx - 0.5, sy - 0.5);
+        if !self.occ.may_cover(ix, iy) {
+            return 0.0;
+        }
         let g = |x: i32, y: i32| -> f32 {
             if x < 0 || y < 0 || x >= self.w as i32 || y >= self.h as i32 {
                 0.0
@@ -230,13 +313,7 @@ impl ShadowSprite {
 /// Darken the canvas under the shadow by up to `strength` (0..1). Ids are untouched: a shadow is
 /// not an object.
 pub fn draw_shadow(cv: &mut Canvas, sh: &ShadowSprite, p: &Placement, strength: f32) {
-    let pseudo = Sprite {
-        w: sh.w,
-        h: sh.h,
-        rgba: Vec::new(),
-        anchor: sh.anchor,
-    };
-    let b = pseudo.bounds(p);
+    let b = placed_bounds(sh.w, sh.h, sh.anchor, p);
     let range = cv.pixel_range(b[0], b[1], b[2], b[3]);
     let w = cv.w;
     let rgb = &mut cv.rgb;
@@ -374,9 +451,14 @@ pub struct Shade {
 /// Visit the pixels of `[x0, x1) × [y0, y1)` whose distance (from `sdf`, 1-Lipschitz up to the
 /// taper of a capsule) can be below `cutoff`, in 8×8 tiles: tiles whose centre is far enough
 /// outside are skipped, so cost follows the shape's area rather than its bounding box.
+///
+/// `solid = Some((below, d))`: where every pixel of a tile is certainly deeper than `below`, `f`
+/// gets the distance `d` instead of each pixel's own — for callers whose output no longer depends
+/// on the distance that deep inside, so the result is the same without evaluating it.
 fn for_near_pixels(
     range: (usize, usize, usize, usize),
     cutoff: f32,
+    solid: Option<(f32, f32)>,
     sdf: impl Fn([f32; 2]) -> f32,
     mut f: impl FnMut(usize, usize, f32),
 ) {
@@ -387,7 +469,18 @@ fn for_near_pixels(
     for ty in (y0..y1).step_by(T) {
         for tx in (x0..x1).step_by(T) {
             let c = [tx as f32 + T as f32 * 0.5, ty as f32 + T as f32 * 0.5];
-            if sdf(c) > cutoff + reach {
+            let dc = sdf(c);
+            if dc > cutoff + reach {
+                continue;
+            }
+            if let Some((below, d)) = solid
+                && dc + reach < below
+            {
+                for y in ty..(ty + T).min(y1) {
+                    for x in tx..(tx + T).min(x1) {
+                        f(x, y, d);
+                    }
+                }
                 continue;
             }
             for y in ty..(ty + T).min(y1) {
@@ -437,9 +530,12 @@ pub fn draw_shape(cv: &mut Canvas, shape: &Shape, color: [f32; 3], shade: &Shade
         ((shade.grain_seed >> 6) & 63) as usize,
     );
     let rim_inv = 1.0 / shade.rim.max(0.5);
+    // Deeper than the rim (and than the half-pixel edge), coverage and rim shading are constant.
+    let solid = (-shade.rim.max(0.5) * 1.001 - 1e-3, -1e30);
     for_near_pixels(
         range,
         0.5,
+        Some(solid),
         |p| shape.sdf(p),
         |x, y, d| {
             let cov = (0.5 - d).min(1.0);
@@ -485,9 +581,11 @@ pub fn draw_shape_shadow(
     let w = cv.w as usize;
     let soft = soft.max(0.5);
     let rgb = &mut cv.rgb;
+    // At depth `soft` the smoothstep saturates: every deeper pixel gets the full `strength`.
     for_near_pixels(
         range,
         soft,
+        Some((-soft, -soft)),
         |p| shape.sdf([p[0] - offset[0], p[1] - offset[1]]),
         |x, y, d| {
             let t = ((soft - d) / (2.0 * soft)).clamp(0.0, 1.0);
@@ -537,12 +635,12 @@ mod tests {
     use super::*;
 
     fn square_sprite(n: u32) -> Sprite {
-        Sprite {
-            w: n,
-            h: n,
-            rgba: vec![[200, 100, 50, 255]; (n * n) as usize],
-            anchor: [n as f32 / 2.0, n as f32 / 2.0],
-        }
+        Sprite::new(
+            n,
+            n,
+            vec![[200, 100, 50, 255]; (n * n) as usize],
+            [n as f32 / 2.0, n as f32 / 2.0],
+        )
     }
 
     #[test]
@@ -562,6 +660,55 @@ mod tests {
         assert_eq!(ids, area);
         assert_eq!(cv.rgb[50 * 100 + 50], [200.0, 100.0, 50.0]);
         assert_eq!(cv.ids[0], ID_NONE);
+    }
+
+    /// The occupancy skip must never drop a non-zero bilinear sample: compare against the
+    /// plain four-texel interpolation at random positions around sparse sprites.
+    #[test]
+    fn occupancy_skips_only_zero_samples() {
+        use rand::{Rng, SeedableRng};
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for (w, h) in [(1, 1), (7, 9), (8, 8), (17, 23), (40, 33)] {
+            let n = (w * h) as usize;
+            // Isolated texels, so most tiles are empty and edges of tiles are exercised.
+            let alpha: Vec<u8> = (0..n)
+                .map(|_| {
+                    if r.random_range(0..25) == 0 {
+                        r.random_range(1..=255)
+                    } else {
+                        0
+                    }
+                })
+                .collect();
+            let sh = ShadowSprite::new(w, h, alpha.clone(), [0.0; 2]);
+            let sp = Sprite::new(
+                w,
+                h,
+                alpha.iter().map(|&a| [a, a, a, a]).collect(),
+                [0.0; 2],
+            );
+            let g = |x: i32, y: i32| -> f32 {
+                if x < 0 || y < 0 || x >= w as i32 || y >= h as i32 {
+                    0.0
+                } else {
+                    alpha[y as usize * w as usize + x as usize] as f32
+                }
+            };
+            for _ in 0..20_000 {
+                let sx = r.random_range(-3.0..w as f32 + 3.0);
+                let sy = r.random_range(-3.0..h as f32 + 3.0);
+                let (ix, iy, tx, ty) = split(sx - 0.5, sy - 0.5);
+                let top = g(ix, iy) + (g(ix + 1, iy) - g(ix, iy)) * tx;
+                let bot = g(ix, iy + 1) + (g(ix + 1, iy + 1) - g(ix, iy + 1)) * tx;
+                let want = top + (bot - top) * ty;
+                assert_eq!(
+                    sh.sample(sx, sy),
+                    want * (1.0 / 255.0),
+                    "{w}x{h} at {sx},{sy}"
+                );
+                assert_eq!(sp.sample(sx, sy)[3], want, "{w}x{h} at {sx},{sy}");
+            }
+        }
     }
 
     #[test]

@@ -89,7 +89,12 @@ pub struct Actors {
 pub struct Renderer {
     pub cv: Canvas,
     tmp: Vec<[f32; 3]>,
+    /// Motion blur: which region pixels belong to the moving group.
+    member: Vec<bool>,
     noise: Vec<f32>,
+    /// `noise` extended by one row's worth of values (see [`Renderer::finish`]).
+    noise_ext: Vec<f32>,
+    gain_row: Vec<f32>,
     count: Vec<u64>,
     bbox: Vec<[u32; 4]>,
     area: Vec<u64>,
@@ -111,7 +116,10 @@ impl Renderer {
         Self {
             cv: Canvas::new(w, h, [0.0; 3]),
             tmp: Vec::new(),
+            member: Vec::new(),
             noise,
+            noise_ext: Vec::new(),
+            gain_row: Vec::new(),
             count: vec![0; 256],
             bbox: vec![[0; 4]; 256],
             area: Vec::new(),
@@ -407,48 +415,63 @@ impl Renderer {
                 ((v[0] * t).round() as i64, (v[1] * t).round() as i64)
             })
             .collect();
+        // Membership of the moving group, per region pixel: a pixel is smeared only when a tap
+        // lands on the group, which is most often not the case, so test that before summing.
+        self.member.clear();
+        for y in 0..rh {
+            let s = (y0 as usize + y) * w as usize + x0 as usize;
+            self.member
+                .extend(self.cv.ids[s..s + rw].iter().map(|id| group.contains(id)));
+        }
         let inv = 1.0 / taps as f32;
+        let tap = |x: i64, y: i64, (dx, dy): (i64, i64)| {
+            let sx = (x + dx).clamp(0, rw as i64 - 1);
+            let sy = (y + dy).clamp(0, rh as i64 - 1);
+            sy as usize * rw + sx as usize
+        };
         for y in 0..rh as i64 {
             for x in 0..rw as i64 {
-                let mut hit = false;
+                if !offs.iter().any(|&o| self.member[tap(x, y, o)]) {
+                    continue;
+                }
                 let mut acc = [0.0f32; 3];
-                for &(dx, dy) in &offs {
-                    let sx = (x + dx).clamp(0, rw as i64 - 1);
-                    let sy = (y + dy).clamp(0, rh as i64 - 1);
-                    let gi = ((y0 + sy) * w + x0 + sx) as usize;
-                    hit |= group.contains(&self.cv.ids[gi]);
-                    let p = self.tmp[sy as usize * rw + sx as usize];
+                for &o in &offs {
+                    let p = self.tmp[tap(x, y, o)];
                     acc[0] += p[0];
                     acc[1] += p[1];
                     acc[2] += p[2];
                 }
-                if hit {
-                    self.cv.rgb[((y0 + y) * w + x0 + x) as usize] =
-                        [acc[0] * inv, acc[1] * inv, acc[2] * inv];
-                }
+                self.cv.rgb[((y0 + y) * w + x0 + x) as usize] =
+                    [acc[0] * inv, acc[1] * inv, acc[2] * inv];
             }
         }
     }
 
     /// Lighting drift, sensor noise, quantisation.
-    fn finish(&self, fx: &Effects, t: usize) -> RgbImage {
+    fn finish(&mut self, fx: &Effects, t: usize) -> RgbImage {
         let (w, h) = (self.cv.w as usize, self.cv.h as usize);
         let g = fx.gain(t);
         let sigma = fx.noise_sigma;
+        // Row-long gain and noise windows, so the per-value loop is straight-line and
+        // vectorises: `noise_ext[o + i] == noise[(o + i) % NOISE_LEN]` for any offset `o`.
+        let need = NOISE_LEN + 3 * w;
+        if self.noise_ext.len() != need {
+            self.noise_ext = (0..need).map(|i| self.noise[i & (NOISE_LEN - 1)]).collect();
+        }
+        self.gain_row.clear();
+        self.gain_row.extend((0..w).flat_map(|_| g));
         let mut out = vec![0u8; w * h * 3];
         for y in 0..h {
             let off = (super::rng::mix64(((fx.seed as u64) << 32) ^ ((t as u64) << 16) ^ y as u64)
                 as usize)
                 & (NOISE_LEN - 1);
-            let row = &self.cv.rgb[y * w..(y + 1) * w];
+            let row = self.cv.rgb[y * w..(y + 1) * w].as_flattened();
+            let noise = &self.noise_ext[off..off + 3 * w];
             let dst = &mut out[y * w * 3..(y + 1) * w * 3];
-            for (x, (p, d)) in row.iter().zip(dst.chunks_exact_mut(3)).enumerate() {
-                let o = off + x * 3;
-                // `as u8` saturates, so +0.5 and a cast round and clamp in one step.
-                for c in 0..3 {
-                    d[c] =
-                        (p[c] * g[c] + self.noise[(o + c) & (NOISE_LEN - 1)] * sigma + 0.5) as u8;
-                }
+            for (((d, &p), &gain), &n) in dst.iter_mut().zip(row).zip(&self.gain_row).zip(noise) {
+                // Round half up and clamp, as a saturating `as u8` would (NaN → 0 both ways);
+                // the explicit clamp and i32 cast vectorise, the saturating u8 cast does not.
+                *d = (p * gain + n * sigma + 0.5).clamp(0.0, 255.0) as i32 as u8;
             }
         }
         RgbImage::from_raw(w as u32, h as u32, out)
