@@ -3,17 +3,25 @@
 //! Stages so far: synthesise the default demonstration and its hand-free test scenes, score an
 //! *oracle* detector (the test scenes' own ground truth as detections) with `eval` — it must
 //! reach mAP 1.0, a self-check of the metric plumbing, not a result — then build the SODC
-//! dataset (oracle seeds, real tracker, clustering) and score it against the ground truth.
-//! Detector training on that dataset and detection on the test scenes slot in next.
+//! dataset (oracle seeds, real tracker, clustering) and score it against the ground truth; then
+//! train the detector (MOD) on that dataset — and, as the reference the paper compares with, on
+//! the demonstration's exact ground truth ("supervised MOD") — and score both on the test scenes.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use anyhow::{Context, Result, ensure};
 use serde::Serialize;
 
 use crate::coco::{CocoDetection, CocoGt};
+use crate::detector::cli::draw_detections;
+use crate::detector::data::{ImageRef, load_images};
+use crate::detector::train::{TrainOptions, train};
+use crate::detector::{Dataset, Detector, EffNetBackbone, FeatureExtractor};
 use crate::eval::{self, CocoEvalResult};
+use crate::primitives::draw::contact_sheet;
 use crate::report::{Page, row};
 use crate::sodc::metrics::{self, MetricParams};
 use crate::sodc::oracle::gt_boxes;
@@ -35,9 +43,18 @@ pub struct DemoArgs {
     /// Number of hand-free test scenes.
     #[arg(long, default_value_t = 3)]
     pub test_scenes: usize,
-    /// Skip the SODC stage (tracking takes a minute or two).
+    /// Skip the SODC stage (tracking takes a minute or two); also skips training on its dataset.
     #[arg(long)]
     pub skip_sodc: bool,
+    /// Skip detector training and detection on the test scenes.
+    #[arg(long)]
+    pub skip_train: bool,
+    /// Do not train the supervised reference (the detector trained on the exact ground truth).
+    #[arg(long)]
+    pub skip_supervised: bool,
+    /// Training epochs of each detector (default: `showtell train`'s, 10).
+    #[arg(long)]
+    pub epochs: Option<usize>,
 }
 
 /// What the demo measured, also written as `<out>/summary.json`.
@@ -54,7 +71,40 @@ pub struct DemoSummary {
     pub test_annotations: usize,
     pub oracle: OracleScores,
     pub sodc: Option<SodcScores>,
+    /// The detector trained on the SODC dataset, scored on the test scenes.
+    pub mod_sodc: Option<DetectorScores>,
+    /// The detector trained on the demonstration's ground truth (the paper's "supervised MOD").
+    pub mod_supervised: Option<DetectorScores>,
+    /// `mod_sodc.map50 / mod_supervised.map50` (the goal is ≥ 0.9).
+    pub sodc_vs_supervised_map50: Option<f64>,
     pub stage_seconds: Vec<(String, f64)>,
+}
+
+/// A detector trained in the demo and scored with `eval` on the test scenes.
+#[derive(Debug, Serialize)]
+pub struct DetectorScores {
+    pub trained_on: String,
+    pub model_dir: String,
+    pub train_images: usize,
+    pub epochs: usize,
+    pub best_epoch: Option<usize>,
+    pub feature_seconds: f64,
+    pub train_seconds: f64,
+    /// Detector classes scored as the test scenes' object of the same identity (SODC classes
+    /// through the dataset-to-ground-truth match); detections of unmatched classes are dropped.
+    pub classes_matched: usize,
+    pub classes: usize,
+    pub dropped_detections: usize,
+    pub detections: usize,
+    pub map: f64,
+    pub map50: f64,
+    pub mar1: f64,
+    pub mar100: f64,
+    pub precision: f64,
+    pub recall: f64,
+    pub f1: f64,
+    /// Median wall time of one `detect` call on a test image (backbone included).
+    pub median_ms_per_frame: f64,
 }
 
 #[derive(Debug, Serialize)]
@@ -94,6 +144,28 @@ pub fn run(a: DemoArgs) -> Result<()> {
         summary.oracle.map50,
         summary.oracle.f1
     );
+    for d in [&summary.mod_supervised, &summary.mod_sodc]
+        .into_iter()
+        .flatten()
+    {
+        println!(
+            "detector trained on {} ({} images, {} epochs, {:.0} s): on {} test images mAP {:.3}, \
+             mAP@.5 {:.3}, mAR@100 {:.3}, F1 {:.3}; {:.1} ms per frame",
+            d.trained_on,
+            d.train_images,
+            d.epochs,
+            d.feature_seconds + d.train_seconds,
+            summary.test_images,
+            d.map,
+            d.map50,
+            d.mar100,
+            d.f1,
+            d.median_ms_per_frame
+        );
+    }
+    if let Some(r) = summary.sodc_vs_supervised_map50 {
+        println!("SODC-trained / supervised mAP@.5: {r:.3} (goal ≥ 0.9)");
+    }
     if let Some(s) = &summary.sodc {
         println!(
             "sodc (oracle seeds, real tracker): {} seeds, {} tracks → {} objects, {} items; box \
@@ -172,6 +244,8 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
 
     // 4. SODC steps 2–4 on the demonstration. Step 1 here is the oracle seeder (corrupted GT):
     // the hands seeder is measured on real clips; this measures tracking and consolidation.
+    // SODC class (COCO id) → test-scene category of the object it was matched to.
+    let mut sodc_labels: Vec<(i64, i64)> = Vec::new();
     let sodc = if a.skip_sodc {
         None
     } else {
@@ -185,6 +259,12 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
         let items = crate::sodc::cli::dataset_items(&ds)?;
         let m = metrics::evaluate(&items, &gt_boxes(&gt), &MetricParams::default());
         timed("SODC: oracle seeds, tracking, consolidation, dataset", t);
+        sodc_labels = m
+            .labels
+            .iter()
+            .filter(|l| l.manipulated)
+            .filter_map(|l| Some((l.label as i64 + 1, l.object? as i64 + 1)))
+            .collect();
         Some(SodcScores {
             seeds: r.seeds,
             tracks: r.tracks,
@@ -197,6 +277,58 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
             meets_bar: m.meets_bar(),
             seconds: t.elapsed().as_secs_f64(),
         })
+    };
+
+    // 5. The detector: trained on the demonstration's ground truth (reference) and on the SODC
+    // dataset, each scored on the test scenes.
+    let (mut mod_supervised, mut mod_sodc) = (None, None);
+    let mut sheets_mod: Vec<(String, String)> = Vec::new();
+    if !a.skip_train {
+        let t = Instant::now();
+        EffNetBackbone::set_threads(std::thread::available_parallelism().map_or(1, |n| n.get()));
+        let backbone = Arc::new(EffNetBackbone::load(None)?);
+        let test = TestImages::load(&test_gt_path, &test_gt)?;
+        let opts = TrainOptions {
+            epochs: a.epochs.unwrap_or(TrainOptions::default().epochs),
+            seed: a.seed,
+            ..TrainOptions::default()
+        };
+        if !a.skip_supervised {
+            let map: Vec<(i64, i64)> = test_gt.categories.iter().map(|c| (c.id, c.id)).collect();
+            let (scores, sheet) = train_and_score(
+                "the ground truth (supervised MOD)",
+                &demo_dir.join("coco_gt.json"),
+                &data.join("mod_supervised"),
+                &backbone,
+                &opts,
+                &test,
+                &test_gt,
+                &map,
+                &out.join("mod_supervised_sheet.png"),
+            )?;
+            mod_supervised = Some(scores);
+            sheets_mod.push((sheet, "detector trained on the ground truth".into()));
+        }
+        if sodc.is_some() {
+            let (scores, sheet) = train_and_score(
+                "the SODC dataset",
+                &data.join("sodc"),
+                &data.join("mod_sodc"),
+                &backbone,
+                &opts,
+                &test,
+                &test_gt,
+                &sodc_labels,
+                &out.join("mod_sodc_sheet.png"),
+            )?;
+            mod_sodc = Some(scores);
+            sheets_mod.push((sheet, "detector trained on the SODC dataset".into()));
+        }
+        timed("detector: train and detect on the test scenes", t);
+    }
+    let sodc_vs_supervised_map50 = match (&mod_sodc, &mod_supervised) {
+        (Some(a), Some(b)) if b.map50 > 0.0 => Some(a.map50 / b.map50),
+        _ => None,
     };
 
     let summary = DemoSummary {
@@ -219,10 +351,13 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
             f1: res.prf.f1,
         },
         sodc,
+        mod_sodc,
+        mod_supervised,
+        sodc_vs_supervised_map50,
         stage_seconds: stages,
     };
     util::write_json(&out.join("summary.json"), &summary)?;
-    write_report(out, &summary, &gt, &res, &set.scenes, &sheets)?;
+    write_report(out, &summary, &gt, &res, &set.scenes, &sheets, &sheets_mod)?;
     Ok(summary)
 }
 
@@ -240,6 +375,120 @@ fn oracle_detections(gt: &CocoGt) -> Vec<CocoDetection> {
         .collect()
 }
 
+/// The test scenes' images, decoded once for every detector the demo scores.
+struct TestImages {
+    ids: Vec<i64>,
+    images: Vec<image::RgbImage>,
+}
+
+impl TestImages {
+    fn load(path: &Path, gt: &CocoGt) -> Result<Self> {
+        let root = path.parent().unwrap_or(Path::new("."));
+        let mut refs = Vec::with_capacity(gt.images.len());
+        for im in &gt.images {
+            let name = im.file_name.as_deref().with_context(|| {
+                format!("{}: image id {} has no file_name", path.display(), im.id)
+            })?;
+            refs.push(ImageRef::parse(root, name)?);
+        }
+        Ok(Self {
+            ids: gt.images.iter().map(|im| im.id).collect(),
+            images: load_images(&refs)?,
+        })
+    }
+}
+
+/// Train a detector on `dataset`, run it on the test images and score it. `classes` maps the
+/// detector's COCO category ids to the test scenes' ones. Returns the scores and the file name
+/// (in the report directory) of a contact sheet of detections.
+#[allow(clippy::too_many_arguments)]
+fn train_and_score(
+    what: &str,
+    dataset: &Path,
+    model_dir: &Path,
+    backbone: &Arc<EffNetBackbone>,
+    opts: &TrainOptions,
+    test: &TestImages,
+    test_gt: &CocoGt,
+    classes: &[(i64, i64)],
+    sheet: &Path,
+) -> Result<(DetectorScores, String)> {
+    let ds = Dataset::load(dataset).with_context(|| format!("loading {}", dataset.display()))?;
+    tracing::info!(
+        "training the detector on {what} ({} images)",
+        ds.items.len()
+    );
+    let stop = AtomicBool::new(false);
+    let report = train(&ds, backbone.as_ref(), opts, model_dir, &stop)?;
+    let det = Detector::load(model_dir, backbone.clone() as Arc<dyn FeatureExtractor>)?;
+    let classes_matched = det
+        .classes()
+        .iter()
+        .filter(|c| classes.iter().any(|(k, _)| *k == c.id))
+        .count();
+    let pb = util::progress(test.images.len() as u64, "detect on the test scenes");
+    let (mut dets, mut dropped, mut ms) = (Vec::new(), 0usize, Vec::new());
+    let mut tiles = Vec::new();
+    let every = test.images.len().div_ceil(12).max(1);
+    for (k, (id, img)) in test.ids.iter().zip(&test.images).enumerate() {
+        let t = Instant::now();
+        let (found, _) = det.detect_timed(img)?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+        if k % every == 0 {
+            // The sheet shows what a user would act on: detections at the P/R/F1 threshold.
+            let shown: Vec<_> = found.iter().filter(|d| d.score >= 0.5).cloned().collect();
+            let mut canvas = img.clone();
+            draw_detections(&mut canvas, &shown);
+            tiles.push((canvas, format!("image {id}: {} det. >= 0.5", shown.len())));
+        }
+        for d in found {
+            let Some(&(_, category_id)) = classes.iter().find(|(k, _)| *k == d.category_id) else {
+                dropped += 1;
+                continue;
+            };
+            dets.push(CocoDetection {
+                image_id: *id,
+                category_id,
+                bbox: d.bbox.to_xywh().map(f64::from),
+                score: d.score as f64,
+            });
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    util::write_json(&model_dir.join("test_results.json"), &dets)?;
+    util::save_image(sheet, &contact_sheet(&tiles, 4, 320))?;
+    let r = eval::evaluate(test_gt, &dets, &eval::Params::default())?;
+    ms.sort_by(f64::total_cmp);
+    let m = &report.best.training;
+    let scores = DetectorScores {
+        trained_on: what.to_string(),
+        model_dir: model_dir.display().to_string(),
+        train_images: ds.items.len(),
+        epochs: opts.epochs,
+        best_epoch: m.best_epoch,
+        feature_seconds: report.feature_seconds,
+        train_seconds: report.train_seconds,
+        classes_matched,
+        classes: det.classes().len(),
+        dropped_detections: dropped,
+        detections: dets.len(),
+        map: r.summary.map,
+        map50: r.summary.map50,
+        mar1: r.summary.mar1,
+        mar100: r.summary.mar100,
+        precision: r.prf.precision,
+        recall: r.prf.recall,
+        f1: r.prf.f1,
+        median_ms_per_frame: ms.get(ms.len() / 2).copied().unwrap_or(f64::NAN),
+    };
+    let name = sheet
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    Ok((scores, name))
+}
+
 fn write_report(
     out: &Path,
     s: &DemoSummary,
@@ -247,6 +496,7 @@ fn write_report(
     res: &CocoEvalResult,
     scenes: &[String],
     sheets: &Path,
+    mod_sheets: &[(String, String)],
 ) -> Result<()> {
     let mut p = Page::new("showtell demo");
     p.note(
@@ -356,6 +606,66 @@ fn write_report(
             );
         }
         p.p("Full review (clusters, discarded tracks and why): data/sodc/report.html");
+    }
+
+    if s.mod_supervised.is_some() || s.mod_sodc.is_some() {
+        p.h2("Detector (MOD) on the test scenes");
+        p.note(
+            "Each detector is trained on the demonstration only and scored with `showtell eval` \
+             on the hand-free test scenes. The SODC-trained detector's classes are scored as the \
+             test object they were matched to in the dataset evaluation above; detections of \
+             unmatched classes are dropped (counted in the table).",
+        );
+        let mut rows = vec![row([
+            "trained on",
+            "images",
+            "epochs (best)",
+            "train s",
+            "classes matched",
+            "mAP@[.5:.95]",
+            "mAP@.5",
+            "mAR@1",
+            "mAR@100",
+            "P",
+            "R",
+            "F1",
+            "dropped det.",
+            "ms/frame",
+        ])];
+        for d in [&s.mod_supervised, &s.mod_sodc].into_iter().flatten() {
+            rows.push(vec![
+                d.trained_on.clone(),
+                d.train_images.to_string(),
+                format!(
+                    "{} ({})",
+                    d.epochs,
+                    d.best_epoch.map_or("-".into(), |e| e.to_string())
+                ),
+                format!("{:.0}", d.feature_seconds + d.train_seconds),
+                format!("{}/{}", d.classes_matched, d.classes),
+                format!("{:.3}", d.map),
+                format!("{:.3}", d.map50),
+                format!("{:.3}", d.mar1),
+                format!("{:.3}", d.mar100),
+                format!("{:.3}", d.precision),
+                format!("{:.3}", d.recall),
+                format!("{:.3}", d.f1),
+                d.dropped_detections.to_string(),
+                format!("{:.1}", d.median_ms_per_frame),
+            ]);
+        }
+        p.table(&rows);
+        if let Some(r) = s.sodc_vs_supervised_map50 {
+            p.p(&format!(
+                "SODC-trained / supervised mAP@.5 = {r:.3} (the paper's goal: ≥ 0.9)."
+            ));
+        }
+        for (file, caption) in mod_sheets {
+            p.img(
+                file,
+                &format!("{caption}: detections scoring ≥ 0.5 on test images"),
+            );
+        }
     }
 
     p.h2("Stages");

@@ -30,7 +30,25 @@ fn demo_runs_end_to_end_and_the_oracle_is_perfect() {
     assert!(sodc["recall"].as_f64().unwrap() >= 0.4, "{sodc}");
     assert!(sodc["purity"].as_f64().unwrap() >= 0.85, "{sodc}");
     assert!(sodc["found_once"].as_u64().unwrap() >= 2, "{sodc}");
+    // The detector, trained on the ground truth (reference) and on the SODC dataset, scored on
+    // the test scenes. Measured (seed 0, 3 test scenes): supervised mAP@.5 0.450, SODC-trained
+    // 0.123 (ratio 0.27; the goal is 0.9). These bars catch regressions; they are not the goal.
+    let sup = &summary["mod_supervised"];
+    assert_eq!(sup["classes_matched"], 4, "{sup}");
+    assert_eq!(sup["dropped_detections"], 0, "{sup}");
+    assert!(sup["map50"].as_f64().unwrap() >= 0.3, "{sup}");
+    assert!(sup["mar100"].as_f64().unwrap() >= 0.25, "{sup}");
+    let mod_sodc = &summary["mod_sodc"];
+    assert!(
+        mod_sodc["classes_matched"].as_u64().unwrap() >= 3,
+        "{mod_sodc}"
+    );
+    assert!(mod_sodc["map50"].as_f64().unwrap() >= 0.05, "{mod_sodc}");
+    let ratio = summary["sodc_vs_supervised_map50"].as_f64().unwrap();
+    let expect = mod_sodc["map50"].as_f64().unwrap() / sup["map50"].as_f64().unwrap();
+    assert!((ratio - expect).abs() < 1e-9, "{ratio} vs {expect}");
     let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(html.contains("Detector (MOD) on the test scenes"));
     assert!(html.contains("SYNTHETIC"));
     // Every image the report shows exists and is a PNG.
     for src in html.split("<img src=\"").skip(1) {
@@ -38,7 +56,7 @@ fn demo_runs_end_to_end_and_the_oracle_is_perfect() {
         let bytes = std::fs::read(out.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(&bytes[1..4], b"PNG", "{name}");
     }
-    assert!(html.matches("<img").count() >= 3);
+    assert!(html.matches("<img").count() >= 5);
 }
 
 #[test]
