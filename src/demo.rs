@@ -293,36 +293,37 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
             seed: a.seed,
             ..TrainOptions::default()
         };
-        if !a.skip_supervised {
-            let map: Vec<(i64, i64)> = test_gt.categories.iter().map(|c| (c.id, c.id)).collect();
+        let mut run = |what: &str, dataset: &Path, name: &str, classes: &[(i64, i64)]| {
             let (scores, sheet) = train_and_score(
+                what,
+                dataset,
+                &data.join(format!("mod_{name}")),
+                &backbone,
+                &opts,
+                &test,
+                &test_gt,
+                classes,
+                &out.join(format!("mod_{name}_sheet.png")),
+            )?;
+            sheets_mod.push((sheet, format!("detector trained on {what}")));
+            anyhow::Ok(scores)
+        };
+        if !a.skip_supervised {
+            let same: Vec<(i64, i64)> = test_gt.categories.iter().map(|c| (c.id, c.id)).collect();
+            mod_supervised = Some(run(
                 "the ground truth (supervised MOD)",
                 &demo_dir.join("coco_gt.json"),
-                &data.join("mod_supervised"),
-                &backbone,
-                &opts,
-                &test,
-                &test_gt,
-                &map,
-                &out.join("mod_supervised_sheet.png"),
-            )?;
-            mod_supervised = Some(scores);
-            sheets_mod.push((sheet, "detector trained on the ground truth".into()));
+                "supervised",
+                &same,
+            )?);
         }
         if sodc.is_some() {
-            let (scores, sheet) = train_and_score(
+            mod_sodc = Some(run(
                 "the SODC dataset",
                 &data.join("sodc"),
-                &data.join("mod_sodc"),
-                &backbone,
-                &opts,
-                &test,
-                &test_gt,
+                "sodc",
                 &sodc_labels,
-                &out.join("mod_sodc_sheet.png"),
-            )?;
-            mod_sodc = Some(scores);
-            sheets_mod.push((sheet, "detector trained on the SODC dataset".into()));
+            )?);
         }
         timed("detector: train and detect on the test scenes", t);
     }
