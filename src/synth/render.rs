@@ -91,9 +91,8 @@ pub struct Renderer {
     tmp: Vec<[f32; 3]>,
     /// Motion blur: which region pixels belong to the moving group.
     member: Vec<bool>,
+    /// `NOISE_LEN` normal samples, then their start again for one row's worth of values.
     noise: Vec<f32>,
-    /// `noise` extended by one row's worth of values (see [`Renderer::finish`]).
-    noise_ext: Vec<f32>,
     gain_row: Vec<f32>,
     count: Vec<u64>,
     bbox: Vec<[u32; 4]>,
@@ -106,19 +105,22 @@ impl Renderer {
     pub fn new(w: u32, h: u32, noise_seed: u64) -> Self {
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(noise_seed);
         // Unit-variance normal samples by Box–Muller; scaled per video.
-        let noise = (0..NOISE_LEN)
+        let mut noise: Vec<f32> = (0..NOISE_LEN)
             .map(|_| {
                 let u1: f32 = r.random_range(1e-7..1.0);
                 let u2: f32 = r.random_range(0.0..1.0);
                 (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
             })
             .collect();
+        // Repeat the start past the end by one row's values, so a row starting at any offset
+        // `o < NOISE_LEN` reads `noise[o..o + 3w]` without wrapping (see [`Renderer::finish`]).
+        let wrap: Vec<f32> = noise.iter().copied().cycle().take(3 * w as usize).collect();
+        noise.extend(wrap);
         Self {
             cv: Canvas::new(w, h, [0.0; 3]),
             tmp: Vec::new(),
             member: Vec::new(),
             noise,
-            noise_ext: Vec::new(),
             gain_row: Vec::new(),
             count: vec![0; 256],
             bbox: vec![[0; 4]; 256],
@@ -453,11 +455,7 @@ impl Renderer {
         let g = fx.gain(t);
         let sigma = fx.noise_sigma;
         // Row-long gain and noise windows, so the per-value loop is straight-line and
-        // vectorises: `noise_ext[o + i] == noise[(o + i) % NOISE_LEN]` for any offset `o`.
-        let need = NOISE_LEN + 3 * w;
-        if self.noise_ext.len() != need {
-            self.noise_ext = (0..need).map(|i| self.noise[i & (NOISE_LEN - 1)]).collect();
-        }
+        // vectorises.
         self.gain_row.clear();
         self.gain_row.extend((0..w).flat_map(|_| g));
         let mut out = vec![0u8; w * h * 3];
@@ -466,7 +464,7 @@ impl Renderer {
                 as usize)
                 & (NOISE_LEN - 1);
             let row = self.cv.rgb[y * w..(y + 1) * w].as_flattened();
-            let noise = &self.noise_ext[off..off + 3 * w];
+            let noise = &self.noise[off..off + 3 * w];
             let dst = &mut out[y * w * 3..(y + 1) * w * 3];
             for (((d, &p), &gain), &n) in dst.iter_mut().zip(row).zip(&self.gain_row).zip(noise) {
                 // Round half up and clamp, as a saturating `as u8` would (NaN → 0 both ways);
