@@ -69,7 +69,7 @@ pub struct DemoSummary {
     pub test_scenes: usize,
     pub test_images: usize,
     pub test_annotations: usize,
-    pub oracle: OracleScores,
+    pub oracle: EvalScores,
     pub sodc: Option<SodcScores>,
     /// The detector trained on the SODC dataset, scored on the test scenes.
     pub mod_sodc: Option<DetectorScores>,
@@ -96,19 +96,15 @@ pub struct DetectorScores {
     pub classes: usize,
     pub dropped_detections: usize,
     pub detections: usize,
-    pub map: f64,
-    pub map50: f64,
-    pub mar1: f64,
-    pub mar100: f64,
-    pub precision: f64,
-    pub recall: f64,
-    pub f1: f64,
+    #[serde(flatten)]
+    pub eval: EvalScores,
     /// Median wall time of one `detect` call on a test image (backbone included).
     pub median_ms_per_frame: f64,
 }
 
+/// The `eval` figures the demo reports for a detector.
 #[derive(Debug, Serialize)]
-pub struct OracleScores {
+pub struct EvalScores {
     pub map: f64,
     pub map50: f64,
     pub mar1: f64,
@@ -116,6 +112,20 @@ pub struct OracleScores {
     pub precision: f64,
     pub recall: f64,
     pub f1: f64,
+}
+
+impl From<&CocoEvalResult> for EvalScores {
+    fn from(r: &CocoEvalResult) -> Self {
+        Self {
+            map: r.summary.map,
+            map50: r.summary.map50,
+            mar1: r.summary.mar1,
+            mar100: r.summary.mar100,
+            precision: r.prf.precision,
+            recall: r.prf.recall,
+            f1: r.prf.f1,
+        }
+    }
 }
 
 /// SODC on the demonstration (oracle seeds, real tracker, consolidation) against the GT.
@@ -156,10 +166,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
             d.epochs,
             d.feature_seconds + d.train_seconds,
             summary.test_images,
-            d.map,
-            d.map50,
-            d.mar100,
-            d.f1,
+            d.eval.map,
+            d.eval.map50,
+            d.eval.mar100,
+            d.eval.f1,
             d.median_ms_per_frame
         );
     }
@@ -328,7 +338,7 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
         timed("detector: train and detect on the test scenes", t);
     }
     let sodc_vs_supervised_map50 = match (&mod_sodc, &mod_supervised) {
-        (Some(a), Some(b)) if b.map50 > 0.0 => Some(a.map50 / b.map50),
+        (Some(a), Some(b)) if b.eval.map50 > 0.0 => Some(a.eval.map50 / b.eval.map50),
         _ => None,
     };
 
@@ -342,15 +352,7 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
         test_scenes: set.scenes.len(),
         test_images: test_gt.images.len(),
         test_annotations: test_gt.annotations.len(),
-        oracle: OracleScores {
-            map: res.summary.map,
-            map50: res.summary.map50,
-            mar1: res.summary.mar1,
-            mar100: res.summary.mar100,
-            precision: res.prf.precision,
-            recall: res.prf.recall,
-            f1: res.prf.f1,
-        },
+        oracle: EvalScores::from(&res),
         sodc,
         mod_sodc,
         mod_supervised,
@@ -474,13 +476,7 @@ fn train_and_score(
         classes: det.classes().len(),
         dropped_detections: dropped,
         detections: dets.len(),
-        map: r.summary.map,
-        map50: r.summary.map50,
-        mar1: r.summary.mar1,
-        mar100: r.summary.mar100,
-        precision: r.prf.precision,
-        recall: r.prf.recall,
-        f1: r.prf.f1,
+        eval: EvalScores::from(&r),
         median_ms_per_frame: ms.get(ms.len() / 2).copied().unwrap_or(f64::NAN),
     };
     let name = sheet
@@ -644,13 +640,13 @@ fn write_report(
                 ),
                 format!("{:.0}", d.feature_seconds + d.train_seconds),
                 format!("{}/{}", d.classes_matched, d.classes),
-                format!("{:.3}", d.map),
-                format!("{:.3}", d.map50),
-                format!("{:.3}", d.mar1),
-                format!("{:.3}", d.mar100),
-                format!("{:.3}", d.precision),
-                format!("{:.3}", d.recall),
-                format!("{:.3}", d.f1),
+                format!("{:.3}", d.eval.map),
+                format!("{:.3}", d.eval.map50),
+                format!("{:.3}", d.eval.mar1),
+                format!("{:.3}", d.eval.mar100),
+                format!("{:.3}", d.eval.precision),
+                format!("{:.3}", d.eval.recall),
+                format!("{:.3}", d.eval.f1),
                 d.dropped_detections.to_string(),
                 format!("{:.1}", d.median_ms_per_frame),
             ]);
