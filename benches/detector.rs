@@ -274,7 +274,8 @@ fn main() -> anyhow::Result<()> {
     let ap = AugmentParams::default();
     for (it, img) in data.items[..10].iter().zip(&all_images) {
         let t0 = Instant::now();
-        let (a, _, _) = augment(img, &it.boxes, &it.labels, &ap, &mut arng);
+        let masks: Vec<_> = it.masks.iter().map(Option::as_ref).collect();
+        let (a, _, _) = augment(img, &it.boxes, &it.labels, &masks, &[], &ap, &mut arng);
         let _ = NeckInput::from_features(&backbone.extract(&a, config.use_c5)?)?;
         aug_prep.push(t0.elapsed());
     }

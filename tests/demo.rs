@@ -36,14 +36,14 @@ fn demo_runs_end_to_end_and_the_oracle_is_perfect() {
     let sup = &summary["mod_supervised"];
     assert_eq!(sup["classes_matched"], 4, "{sup}");
     assert_eq!(sup["dropped_detections"], 0, "{sup}");
-    assert!(sup["map50"].as_f64().unwrap() >= 0.3, "{sup}");
-    assert!(sup["mar100"].as_f64().unwrap() >= 0.25, "{sup}");
+    assert!(sup["map50"].as_f64().unwrap() >= 0.55, "{sup}");
+    assert!(sup["mar100"].as_f64().unwrap() >= 0.35, "{sup}");
     let mod_sodc = &summary["mod_sodc"];
     assert!(
         mod_sodc["classes_matched"].as_u64().unwrap() >= 3,
         "{mod_sodc}"
     );
-    assert!(mod_sodc["map50"].as_f64().unwrap() >= 0.05, "{mod_sodc}");
+    assert!(mod_sodc["map50"].as_f64().unwrap() >= 0.1, "{mod_sodc}");
     let ratio = summary["sodc_vs_supervised_map50"].as_f64().unwrap();
     let expect = mod_sodc["map50"].as_f64().unwrap() / sup["map50"].as_f64().unwrap();
     assert!((ratio - expect).abs() < 1e-9, "{ratio} vs {expect}");

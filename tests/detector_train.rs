@@ -92,6 +92,7 @@ fn quick_options(epochs: usize) -> TrainOptions {
         fc_dim: None,
         roi_size: None,
         roi_positive_fraction: None,
+        input_scale: None,
         cosine_lr: false,
     }
 }

@@ -9,6 +9,8 @@ use image::{Rgb, RgbImage};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+use super::data::BoxMask;
+use super::paste::{Cutout, paste};
 use crate::primitives::BBox;
 
 /// Ranges from DESIGN.md (the paper's list).
@@ -38,6 +40,50 @@ pub struct AugmentParams {
     pub shear_deg: f32,
     /// Boxes keeping less than this fraction of their transformed area inside the image drop.
     pub min_visible: f32,
+    /// Copy-paste (not in the paper; Dwibedi et al., "Cut, Paste and Learn", 2017): with this
+    /// probability a copy gets 1 to `paste_max` extra objects cut out by their masks from other
+    /// training frames, turned to any angle, scaled by `paste_scale` and pasted where they cover
+    /// no other box. One demonstration shows each object against few backgrounds (an object
+    /// that rests on a dark tray is learnt with the tray); pasted copies show it on others.
+    #[serde(default)]
+    pub paste_p: f32,
+    #[serde(default)]
+    pub paste_max: usize,
+    #[serde(default = "unit_range")]
+    pub paste_scale: (f32, f32),
+}
+
+fn unit_range() -> (f32, f32) {
+    (1.0, 1.0)
+}
+
+impl AugmentParams {
+    /// Rejects settings that would draw from empty or inverted ranges.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let prob = [
+            ("hflip_p", self.hflip_p),
+            ("zoom_out_p", self.zoom_out_p),
+            ("perspective_p", self.perspective_p),
+            ("paste_p", self.paste_p),
+        ];
+        for (name, v) in prob {
+            anyhow::ensure!(
+                (0.0..=1.0).contains(&v),
+                "augment {name} must be in [0, 1], got {v}"
+            );
+        }
+        anyhow::ensure!(
+            (0.0..=180.0).contains(&self.rotation_deg),
+            "augment rotation_deg must be in [0, 180], got {}",
+            self.rotation_deg
+        );
+        let (a, b) = self.paste_scale;
+        anyhow::ensure!(
+            a > 0.0 && a <= b && b.is_finite(),
+            "augment paste_scale must be 0 < min ≤ max, got ({a}, {b})"
+        );
+        Ok(())
+    }
 }
 
 impl Default for AugmentParams {
@@ -54,11 +100,17 @@ impl Default for AugmentParams {
             zoom_out_p: 0.5,
             perspective: 0.2,
             perspective_p: 0.5,
-            rotation_deg: 15.0,
+            // The paper's ±15° suits a fixed camera; a robot sees objects on a table at any
+            // yaw, and with ±15° the detector misses most turned objects (issue 6's report:
+            // test-scene mAP@.5 0.45 → 0.77 with any angle and mask-tight boxes).
+            rotation_deg: 180.0,
             translate: 0.1,
             scale: (0.9, 1.1),
             shear_deg: 5.0,
             min_visible: 0.25,
+            paste_p: 0.5,
+            paste_max: 3,
+            paste_scale: (0.8, 1.25),
         }
     }
 }
@@ -350,18 +402,23 @@ pub fn warp(img: &RgbImage, m: &Homography) -> RgbImage {
 }
 
 /// Map boxes through `m`: enclosing box of the mapped corners, clipped; boxes with too little
-/// left inside the image are dropped with their labels.
+/// left inside the image are dropped with their labels. Where an object's mask is known, its box
+/// is the tight box of the warped mask instead: the enclosing box of a rotated box is loose (at
+/// 45° a square's box grows by √2 a side, IoU 0.5 with the truth), and a detector trained on
+/// loose boxes learns to draw them. Ultralytics' `random_perspective` does the same with segments.
 pub fn warp_boxes(
     boxes: &[BBox],
     labels: &[usize],
+    masks: &[Option<&BoxMask>],
     m: &Homography,
     w: f32,
     h: f32,
     min_visible: f32,
 ) -> (Vec<BBox>, Vec<usize>) {
+    let inv = m.inverse();
     let mut ob = Vec::new();
     let mut ol = Vec::new();
-    for (b, &l) in boxes.iter().zip(labels) {
+    for (k, (b, &l)) in boxes.iter().zip(labels).enumerate() {
         let corners = [(b.x0, b.y0), (b.x1, b.y0), (b.x1, b.y1), (b.x0, b.y1)]
             .map(|(x, y)| m.apply(x as f64, y as f64));
         let xs = corners.map(|c| c.0 as f32);
@@ -376,31 +433,96 @@ pub fn warp_boxes(
             continue;
         }
         let clipped = full.clamp(w, h);
-        if clipped.width() >= 2.0
-            && clipped.height() >= 2.0
-            && clipped.area() >= min_visible * full.area()
+        if clipped.width() < 2.0
+            || clipped.height() < 2.0
+            || clipped.area() < min_visible * full.area()
         {
-            ob.push(clipped);
+            continue;
+        }
+        let tight = match (masks.get(k).copied().flatten(), &inv) {
+            (Some(mask), Some(inv)) => match warped_mask_box(mask, &clipped, inv) {
+                Some(t) => t,
+                // The object's pixels all left the frame (or fell between samples).
+                None => continue,
+            },
+            _ => clipped,
+        };
+        if tight.width() >= 2.0 && tight.height() >= 2.0 {
+            ob.push(tight);
             ol.push(l);
         }
     }
     (ob, ol)
 }
 
-/// One augmented copy of an image and its boxes. A Gaussian blur with a 1-tap kernel (the
-/// paper's "kernel 1, sigma 0.01") is the identity, so it is not applied.
+/// Tight box of `mask` after the map whose inverse
+/// is `inv`, sampled at output pixel centres inside `region` (the source pixel under each centre).
+fn warped_mask_box(mask: &BoxMask, region: &BBox, inv: &Homography) -> Option<BBox> {
+    let (x0, y0) = (
+        region.x0.floor().max(0.0) as u32,
+        region.y0.floor().max(0.0) as u32,
+    );
+    let (x1, y1) = (region.x1.ceil() as u32, region.y1.ceil() as u32);
+    let mut tight: Option<(u32, u32, u32, u32)> = None;
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let (u, v) = inv.apply(x as f64 + 0.5, y as f64 + 0.5);
+            let (u, v) = (u.floor() as i64, v.floor() as i64);
+            if mask.get(u, v) {
+                tight = Some(match tight {
+                    None => (x, y, x, y),
+                    Some((a, b, c, d)) => (a.min(x), b.min(y), c.max(x), d.max(y)),
+                });
+            }
+        }
+    }
+    tight.map(|(a, b, c, d)| BBox::new(a as f32, b as f32, (c + 1) as f32, (d + 1) as f32))
+}
+
+/// One augmented copy of an image and its boxes; `masks[i]`, where given, is box `i`'s object
+/// mask and makes its box exact (see [`warp_boxes`]). Objects from `pool` are pasted first
+/// (with probability `p.paste_p`), then the whole frame is warped and its colours jittered. A
+/// Gaussian blur with a 1-tap kernel (the paper's "kernel 1, sigma 0.01") is the identity, so it
+/// is not applied.
 pub fn augment(
     img: &RgbImage,
     boxes: &[BBox],
     labels: &[usize],
+    masks: &[Option<&BoxMask>],
+    pool: &[Cutout],
     p: &AugmentParams,
     rng: &mut impl Rng,
 ) -> (RgbImage, Vec<BBox>, Vec<usize>) {
     let (w, h) = (img.width() as f64, img.height() as f64);
+    let mut boxes = boxes.to_vec();
+    let mut labels = labels.to_vec();
+    let mut masks = masks.to_vec();
+    masks.resize(boxes.len(), None);
+    let mut canvas = None;
+    let mut pasted = Vec::new();
+    if !pool.is_empty() && p.paste_max > 0 && rng.random::<f32>() < p.paste_p {
+        let mut c = img.clone();
+        pasted = paste(&mut c, &boxes, pool, p, rng);
+        canvas = Some(c);
+    }
+    for q in &pasted {
+        boxes.push(q.bbox);
+        labels.push(q.label);
+        masks.push(Some(&q.mask));
+    }
+    let src = canvas.as_ref().unwrap_or(img);
     let m = random_geometry(w, h, p, rng);
-    let mut out = warp(img, &m);
+    let mut out = warp(src, &m);
     color_jitter(&mut out, p, rng);
-    let (b, l) = warp_boxes(boxes, labels, &m, w as f32, h as f32, p.min_visible);
+    let (b, l) = warp_boxes(
+        &boxes,
+        &labels,
+        &masks,
+        &m,
+        w as f32,
+        h as f32,
+        p.min_visible,
+    );
     (out, b, l)
 }
 
@@ -438,6 +560,7 @@ mod tests {
         let (b, _) = warp_boxes(
             &[BBox::new(2.0, 5.0, 8.0, 10.0)],
             &[0],
+            &[],
             &m,
             40.0,
             20.0,
@@ -448,36 +571,84 @@ mod tests {
 
     #[test]
     fn augmented_boxes_stay_on_the_object() {
-        // A white square on black: after any augmentation, the box must still be mostly white.
+        // A white square on black: after any augmentation, every box — the square's own, and
+        // those of pasted copies of it (label 1) — must still be mostly white.
         let mut img = RgbImage::from_pixel(128, 96, Rgb([0, 0, 0]));
         for y in 30..60 {
             for x in 40..80 {
                 img.put_pixel(x, y, Rgb([255, 255, 255]));
             }
         }
-        let p = AugmentParams::default();
+        let square = BBox::new(40.0, 30.0, 80.0, 60.0);
+        let full = crate::primitives::Mask::from_box(128, 96, &square);
+        let mask = BoxMask::crop(&full, &square).unwrap();
+        let pool = [Cutout::new(&img, &mask, 1).unwrap()];
+        let p = AugmentParams {
+            paste_p: 1.0,
+            paste_scale: (0.4, 0.6),
+            ..AugmentParams::default()
+        };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        for _ in 0..20 {
-            let (out, b, _) = augment(
-                &img,
-                &[BBox::new(40.0, 30.0, 80.0, 60.0)],
-                &[0],
-                &p,
-                &mut rng,
-            );
-            for bb in &b {
-                let mut white = 0;
-                let mut n = 0;
-                for y in bb.y0 as u32..bb.y1 as u32 {
-                    for x in bb.x0 as u32..bb.x1 as u32 {
-                        n += 1;
-                        if out.get_pixel(x, y).0[0] > 128 {
-                            white += 1;
+        let mut pasted = 0;
+        for with_masks in [false, true] {
+            for _ in 0..20 {
+                let masks = if with_masks {
+                    vec![Some(&mask)]
+                } else {
+                    vec![]
+                };
+                let pool: &[Cutout] = if with_masks { &pool } else { &[] };
+                let (out, b, l) = augment(&img, &[square], &[0], &masks, pool, &p, &mut rng);
+                pasted += l.iter().filter(|&&l| l == 1).count();
+                for bb in &b {
+                    let mut white = 0;
+                    let mut n = 0;
+                    for y in bb.y0 as u32..bb.y1 as u32 {
+                        for x in bb.x0 as u32..bb.x1 as u32 {
+                            n += 1;
+                            if out.get_pixel(x, y).0[0] > 128 {
+                                white += 1;
+                            }
                         }
                     }
+                    assert!(white as f32 > 0.4 * n as f32, "{white}/{n} in {bb:?}");
                 }
-                assert!(white as f32 > 0.4 * n as f32, "{white}/{n} in {bb:?}");
             }
         }
+        assert!(
+            pasted >= 10,
+            "{pasted} pasted boxes survived 20 augmentations"
+        );
+    }
+
+    #[test]
+    fn masks_keep_rotated_boxes_tight() {
+        // A disc's box does not grow under rotation; the enclosing box of the rotated corners
+        // does (by √2 a side at 45°).
+        let full = crate::primitives::Mask::from_fn(200, 200, |x, y| {
+            let (dx, dy) = (x as f32 + 0.5 - 100.0, y as f32 + 0.5 - 100.0);
+            dx * dx + dy * dy <= 30.0 * 30.0
+        });
+        let b = full.bbox().unwrap();
+        let disc = BoxMask::crop(&full, &b).unwrap();
+        assert_eq!(b, BBox::new(70.0, 70.0, 130.0, 130.0));
+        let (s, c) = std::f64::consts::FRAC_PI_4.sin_cos();
+        let rot = Homography::affine(
+            c,
+            -s,
+            100.0 - c * 100.0 + s * 100.0,
+            s,
+            c,
+            100.0 - s * 100.0 - c * 100.0,
+        );
+        let (loose, _) = warp_boxes(&[b], &[0], &[], &rot, 200.0, 200.0, 0.25);
+        let (tight, l) = warp_boxes(&[b], &[7], &[Some(&disc)], &rot, 200.0, 200.0, 0.25);
+        assert_eq!(l, vec![7]);
+        assert!(loose[0].iou(&b) < 0.55, "corner box {:?}", loose[0]);
+        assert!(tight[0].iou(&b) > 0.95, "mask box {:?}", tight[0]);
+        // A mask that leaves the frame drops its box; one partly outside is clipped to its pixels.
+        let shift = Homography::affine(1.0, 0.0, 95.0, 0.0, 1.0, 0.0);
+        let (cut, _) = warp_boxes(&[b], &[0], &[Some(&disc)], &shift, 200.0, 200.0, 0.25);
+        assert_eq!(cut, vec![BBox::new(165.0, 70.0, 200.0, 130.0)]);
     }
 }

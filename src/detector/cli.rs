@@ -67,6 +67,18 @@ pub struct TrainArgs {
     /// Decay the learning rate to 0 along a cosine over the run (default: constant, as the paper).
     #[arg(long)]
     pub cosine_lr: bool,
+    /// Largest in-plane rotation drawn by the affine augmentation, in degrees (default 180:
+    /// any angle; the paper used 15).
+    #[arg(long)]
+    pub rotation_deg: Option<f32>,
+    /// Resize frames by this factor before the backbone (training and detection; boxes are
+    /// reported in the original pixels).
+    #[arg(long)]
+    pub input_scale: Option<f32>,
+    /// Probability that an augmented copy gets objects cut out (by their masks) from other
+    /// training frames pasted onto it (default 0.5; 0 turns copy-paste off).
+    #[arg(long)]
+    pub paste_p: Option<f32>,
     /// EfficientNet-Lite0 ONNX (default: the model cache, fetched on first use).
     #[arg(long)]
     pub backbone: Option<PathBuf>,
@@ -131,7 +143,16 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         batch_size: a.batch_size,
         lr: a.lr,
         seed: a.seed,
-        augment: (!a.eval_protocol).then(AugmentParams::default),
+        augment: (!a.eval_protocol).then(|| {
+            let mut p = AugmentParams::default();
+            if let Some(r) = a.rotation_deg {
+                p.rotation_deg = r;
+            }
+            if let Some(q) = a.paste_p {
+                p.paste_p = q;
+            }
+            p
+        }),
         val_fraction: a.val_fraction,
         val_segments: a.val_segments,
         roi_channels: a.roi_channels,
@@ -140,6 +161,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         fc_dim: a.fc_dim,
         roi_size: a.roi_size,
         roi_positive_fraction: a.roi_positive_fraction,
+        input_scale: a.input_scale,
         cosine_lr: a.cosine_lr,
     };
     static STOP: AtomicBool = AtomicBool::new(false);

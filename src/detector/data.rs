@@ -10,7 +10,7 @@ use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
 use crate::coco::{CocoGt, CocoImage};
-use crate::primitives::BBox;
+use crate::primitives::{BBox, Mask};
 
 /// A detector class: the dataset's category, in category-id order (= first-grasp order).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -112,6 +112,87 @@ pub struct Item {
     pub frame_index: usize,
     pub boxes: Vec<BBox>,
     pub labels: Vec<usize>,
+    /// `masks[i]`: box `i`'s object mask where the annotation has an RLE segmentation
+    /// (ground truth and SODC datasets do); augmentation uses it to keep warped boxes tight.
+    pub masks: Vec<Option<BoxMask>>,
+}
+
+/// An object mask cropped to its box: full-frame masks would cost 38 KiB each at 640×480,
+/// for every object of every training frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BoxMask {
+    pub x0: u32,
+    pub y0: u32,
+    pub mask: Mask,
+}
+
+impl BoxMask {
+    /// The part of `full` inside `b` (grown to whole pixels); `None` when nothing is set there.
+    pub fn crop(full: &Mask, b: &BBox) -> Option<Self> {
+        let (x0, y0) = (b.x0.floor().max(0.0) as u32, b.y0.floor().max(0.0) as u32);
+        let x1 = (b.x1.ceil().max(0.0) as u32).min(full.width());
+        let y1 = (b.y1.ceil().max(0.0) as u32).min(full.height());
+        if x1 <= x0 || y1 <= y0 {
+            return None;
+        }
+        let mask = Mask::from_fn(x1 - x0, y1 - y0, |x, y| full.get(x0 + x, y0 + y));
+        (mask.area() > 0).then_some(Self { x0, y0, mask })
+    }
+
+    /// The mask on a frame resized by (`sx`, `sy`) (nearest source pixel under each centre).
+    pub fn scaled(&self, sx: f32, sy: f32) -> Option<Self> {
+        let (w, h) = (self.mask.width() as f32, self.mask.height() as f32);
+        let (x0, y0) = ((self.x0 as f32 * sx).floor(), (self.y0 as f32 * sy).floor());
+        let (x1, y1) = (
+            ((self.x0 as f32 + w) * sx).ceil(),
+            ((self.y0 as f32 + h) * sy).ceil(),
+        );
+        let (nw, nh) = ((x1 - x0).max(1.0) as u32, (y1 - y0).max(1.0) as u32);
+        let mask = Mask::from_fn(nw, nh, |x, y| {
+            let u = ((x0 + x as f32 + 0.5) / sx).floor() as i64;
+            let v = ((y0 + y as f32 + 0.5) / sy).floor() as i64;
+            self.get(u, v)
+        });
+        (mask.area() > 0).then_some(Self {
+            x0: x0 as u32,
+            y0: y0 as u32,
+            mask,
+        })
+    }
+
+    /// Whether frame pixel (`x`, `y`) is set; anything outside the crop is not.
+    pub fn get(&self, x: i64, y: i64) -> bool {
+        let (u, v) = (x - self.x0 as i64, y - self.y0 as i64);
+        u >= 0
+            && v >= 0
+            && u < self.mask.width() as i64
+            && v < self.mask.height() as i64
+            && self.mask.get(u as u32, v as u32)
+    }
+}
+
+impl Item {
+    /// The item on its image resized to `width × height`: boxes and masks follow.
+    pub fn resized(&self, width: u32, height: u32) -> Item {
+        let (sx, sy) = (
+            width as f32 / self.width as f32,
+            height as f32 / self.height as f32,
+        );
+        Item {
+            image_id: self.image_id,
+            image: self.image.clone(),
+            width,
+            height,
+            frame_index: self.frame_index,
+            boxes: self.boxes.iter().map(|b| b.scale(sx, sy)).collect(),
+            labels: self.labels.clone(),
+            masks: self
+                .masks
+                .iter()
+                .map(|m| m.as_ref().and_then(|m| m.scaled(sx, sy)))
+                .collect(),
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -212,6 +293,7 @@ impl Dataset {
                 frame_index: im.frame_index.unwrap_or(usize::MAX),
                 boxes: Vec::new(),
                 labels: Vec::new(),
+                masks: Vec::new(),
             });
         }
         // `CocoGt::validate` has checked that every annotation names a listed image and
@@ -233,8 +315,27 @@ impl Dataset {
                 );
                 continue;
             }
+            let mask = match a.rle() {
+                Some(rle) => {
+                    let full = Mask::from_coco(&rle)
+                        .with_context(|| format!("{at}: annotations[{j}].segmentation"))?;
+                    ensure!(
+                        full.width() == it.width && full.height() == it.height,
+                        "{at}: annotations[{j}].segmentation is {}×{} but image {} is {}×{}",
+                        full.width(),
+                        full.height(),
+                        a.image_id,
+                        it.width,
+                        it.height
+                    );
+                    BoxMask::crop(&full, &b)
+                }
+                // Polygons (or no segmentation): the box alone.
+                None => None,
+            };
             it.boxes.push(b);
             it.labels.push(k);
+            it.masks.push(mask);
         }
         // Time order: frame_index where every image has one, else image id.
         if items.iter().all(|it| it.frame_index != usize::MAX) {
@@ -348,6 +449,29 @@ mod tests {
             r#""categories":[{"id":0,"name":"a"},{"id":0,"name":"b"}]"#,
         );
         assert!(Dataset::from_json_str(&dup, root).is_err());
+    }
+
+    #[test]
+    fn resized_items_carry_boxes_and_masks() {
+        let b = BBox::new(20.0, 10.0, 60.0, 50.0);
+        let full = Mask::from_box(100, 80, &b);
+        let item = Item {
+            image_id: 1,
+            image: ImageRef::File(PathBuf::from("a.png")),
+            width: 100,
+            height: 80,
+            frame_index: 0,
+            boxes: vec![b],
+            labels: vec![0],
+            masks: vec![BoxMask::crop(&full, &b)],
+        };
+        let r = item.resized(75, 60);
+        assert_eq!(r.boxes, vec![BBox::new(15.0, 7.5, 45.0, 37.5)]);
+        let m = r.masks[0].as_ref().unwrap();
+        // 30 × 30 px, give or take the half pixel each edge rounds to.
+        let area = m.mask.area();
+        assert!((28 * 28..=31 * 31).contains(&area), "area {area}");
+        assert!(m.get(30, 20) && !m.get(10, 20) && !m.get(30, 45));
     }
 
     #[test]

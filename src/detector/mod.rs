@@ -31,6 +31,7 @@ pub mod data;
 pub mod im2col;
 pub mod infer;
 pub mod model;
+pub mod paste;
 pub mod roi_align;
 pub mod store;
 pub mod targets;
@@ -105,9 +106,22 @@ impl Detector {
     pub fn detect_timed(&self, img: &RgbImage) -> Result<(Vec<Detection>, StageTimes)> {
         let mut times = StageTimes::default();
         let t0 = Instant::now();
+        let config = &self.head.config;
+        let (w, h) = config.input_size(img.width(), img.height());
+        let resized;
+        let seen = if (w, h) == img.dimensions() {
+            img
+        } else {
+            resized = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
+            &resized
+        };
+        let (sx, sy) = (
+            img.width() as f32 / w as f32,
+            img.height() as f32 / h as f32,
+        );
         let features = self
             .backbone
-            .extract(img, self.head.config.use_c5)
+            .extract(seen, config.use_c5)
             .context("running the backbone")?;
         features.validate(self.backbone.info())?;
         let input = NeckInput::from_features(&features)?;
@@ -122,7 +136,10 @@ impl Detector {
                     category_id: c.id,
                     label: c.name.clone(),
                     score: d.score,
-                    bbox: d.bbox,
+                    bbox: d
+                        .bbox
+                        .scale(sx, sy)
+                        .clamp(img.width() as f32, img.height() as f32),
                 }
             })
             .collect();

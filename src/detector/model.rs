@@ -102,13 +102,28 @@ pub struct HeadConfig {
     pub num_classes: usize,
     /// Stride of the neck's map in input pixels.
     pub stride: usize,
+    /// Frames are resized by this factor before the backbone (boxes are mapped back), so the
+    /// backbone — nine tenths of a detection's time — costs about its square. Models written
+    /// before this field existed ran at full size.
+    #[serde(default = "full_size")]
+    pub input_scale: f32,
     pub anchors: AnchorSpec,
     pub roi_align: RoiAlignParams,
     pub rpn: RpnParams,
     pub roi_head: RoiHeadParams,
 }
 
+fn full_size() -> f32 {
+    1.0
+}
+
 impl HeadConfig {
+    /// The size (width, height) frames of `width × height` are resized to before the backbone.
+    pub fn input_size(&self, width: u32, height: u32) -> (u32, u32) {
+        let side = |v: u32| ((v as f32 * self.input_scale).round() as u32).max(1);
+        (side(width), side(height))
+    }
+
     /// The default head for a backbone with these channel counts.
     pub fn new(c3: usize, c4: usize, c5: usize, num_classes: usize) -> Self {
         Self {
@@ -118,10 +133,13 @@ impl HeadConfig {
             use_c5: false,
             neck_channels: 128,
             rpn_channels: 64,
+            // 128 / 512 scored the same on issue 6's test scenes over three seeds (mean mAP@.5
+            // 0.684 against 0.681) at 15 % more training time.
             roi_channels: 64,
             fc_dim: 256,
             num_classes,
             stride: 16,
+            input_scale: 1.0,
             anchors: AnchorSpec::default(),
             roi_align: RoiAlignParams::detector(1.0 / 16.0),
             rpn: RpnParams::default(),

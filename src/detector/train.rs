@@ -15,9 +15,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::augment::{AugmentParams, augment};
 use super::backbone::FeatureExtractor;
-use super::data::{Dataset, Split, time_split};
+use super::data::{BoxMask, Dataset, Item, Split, time_split};
 use super::infer::{AnchorCache, InferParams, detect_input};
 use super::model::{Head, HeadConfig, NeckInput};
+use super::paste::Cutout;
 use super::store::{self, DatasetRef, EpochLog, Manifest, TrainingRecord, Versions, WeightsRef};
 use super::targets::{TrainSample, batch_losses};
 use crate::coco::{CocoDetection, CocoGt};
@@ -50,6 +51,9 @@ pub struct TrainOptions {
     pub fc_dim: Option<usize>,
     pub roi_size: Option<usize>,
     pub roi_positive_fraction: Option<f32>,
+    /// Resize frames by this factor before the backbone (default 1); see
+    /// [`HeadConfig::input_scale`].
+    pub input_scale: Option<f32>,
     /// Cosine decay of the learning rate from `lr` to 0 over the run (per step), instead of
     /// the paper's constant rate.
     pub cosine_lr: bool,
@@ -71,6 +75,7 @@ impl Default for TrainOptions {
             fc_dim: None,
             roi_size: None,
             roi_positive_fraction: None,
+            input_scale: None,
             cosine_lr: false,
         }
     }
@@ -157,6 +162,9 @@ pub fn train(
         "learning rate must be positive, got {}",
         opts.lr
     );
+    if let Some(a) = &opts.augment {
+        a.validate()?;
+    }
     let n = dataset.items.len();
     let split: Split = time_split(n, opts.val_fraction, opts.val_segments);
     ensure!(
@@ -198,12 +206,32 @@ pub fn train(
         );
         config.roi_head.positive_fraction = p;
     }
+    if let Some(sc) = opts.input_scale {
+        ensure!(
+            sc > 0.05 && sc <= 4.0,
+            "input scale must be in (0.05, 4], got {sc}"
+        );
+        config.input_scale = sc;
+    }
     let c5 = config.use_c5;
 
     // Features of every image, and of `aug_variants` augmented copies of each training image,
     // computed once: validation uses the originals, training draws among all of them.
     let t_feat = Instant::now();
-    let images = dataset.load_images()?;
+    let mut images = dataset.load_images()?;
+    // Everything below works on the frames the backbone sees (resized by the input scale);
+    // validation maps detections back to the dataset's pixels.
+    let items: Vec<Item> = if config.input_scale == 1.0 {
+        dataset.items.clone()
+    } else {
+        let mut v = Vec::with_capacity(n);
+        for (item, img) in dataset.items.iter().zip(images.iter_mut()) {
+            let (w, h) = config.input_size(item.width, item.height);
+            *img = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
+            v.push(item.resized(w, h));
+        }
+        v
+    };
     let n_variants = if opts.augment.is_some() {
         opts.aug_variants
     } else {
@@ -217,10 +245,26 @@ pub fn train(
         }
         v
     };
+    // Objects that copy-paste may cut out: from training frames only, so validation stays unseen.
+    let pool: Vec<Cutout> = if n_variants > 0 {
+        split
+            .train
+            .iter()
+            .flat_map(|&i| {
+                let (item, img) = (&items[i], &images[i]);
+                item.masks
+                    .iter()
+                    .zip(&item.labels)
+                    .filter_map(|(m, &l)| m.as_ref().and_then(|m| Cutout::new(img, m, l)))
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let total = n + n_variants * split.train.len();
     let pb = util::progress(total as u64, "features");
     let mut variants: Vec<Vec<Variant>> = Vec::with_capacity(n);
-    for (i, (item, img)) in dataset.items.iter().zip(&images).enumerate() {
+    for (i, (item, img)) in items.iter().zip(&images).enumerate() {
         if stop.load(Ordering::SeqCst) {
             bail!(
                 "interrupted before the first epoch finished (while caching features): no model written"
@@ -235,7 +279,16 @@ pub fn train(
         pb.inc(1);
         if let (Some(ap), true) = (&opts.augment, is_train[i]) {
             for _ in 0..n_variants {
-                let (aimg, b, l) = augment(img, &item.boxes, &item.labels, ap, &mut aug_rng);
+                let masks: Vec<Option<&BoxMask>> = item.masks.iter().map(Option::as_ref).collect();
+                let (aimg, b, l) = augment(
+                    img,
+                    &item.boxes,
+                    &item.labels,
+                    &masks,
+                    &pool,
+                    ap,
+                    &mut aug_rng,
+                );
                 v.push(Variant {
                     input: CachedInput::new(&neck_input(backbone, &aimg, c5).with_context(what)?),
                     boxes: b,
@@ -374,7 +427,7 @@ pub fn train(
                     .unwrap_or_default()
             ));
         }
-        let val = validate(&head, &anchors, &infer, dataset, &split, &variants)?;
+        let val = validate(&head, &anchors, &infer, dataset, &items, &split, &variants)?;
         let mean = |k: usize| (sums[k] / steps.max(1) as f64) as f32;
         record.log.push(EpochLog {
             epoch,
@@ -456,6 +509,7 @@ fn validate(
     anchors: &AnchorCache,
     params: &InferParams,
     dataset: &Dataset,
+    scaled: &[Item],
     split: &Split,
     variants: &[Vec<Variant>],
 ) -> Result<Option<(f32, f32)>> {
@@ -471,13 +525,17 @@ fn validate(
             .context("internal: validation features missing")?
             .input;
         let item = &dataset.items[i];
+        let (sx, sy) = (
+            item.width as f32 / scaled[i].width as f32,
+            item.height as f32 / scaled[i].height as f32,
+        );
         ids.insert(item.image_id);
         for d in detect_input(head, anchors, &input.expand(), params, &mut times)? {
             let cat = dataset.classes[d.class].id;
             dets.push(CocoDetection::from_bbox(
                 item.image_id,
                 cat,
-                &d.bbox,
+                &d.bbox.scale(sx, sy),
                 d.score,
             ));
         }
