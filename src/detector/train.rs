@@ -246,7 +246,11 @@ pub fn train(
         v
     };
     // Objects that copy-paste may cut out: from training frames only, so validation stays unseen.
-    let pool: Vec<Cutout> = if n_variants > 0 {
+    let pastes = opts
+        .augment
+        .as_ref()
+        .is_some_and(|a| a.paste_p > 0.0 && a.paste_max > 0);
+    let pool: Vec<Cutout> = if n_variants > 0 && pastes {
         split
             .train
             .iter()
@@ -278,8 +282,8 @@ pub fn train(
         }];
         pb.inc(1);
         if let (Some(ap), true) = (&opts.augment, is_train[i]) {
+            let masks: Vec<Option<&BoxMask>> = item.masks.iter().map(Option::as_ref).collect();
             for _ in 0..n_variants {
-                let masks: Vec<Option<&BoxMask>> = item.masks.iter().map(Option::as_ref).collect();
                 let (aimg, b, l) = augment(
                     img,
                     &item.boxes,
