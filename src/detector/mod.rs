@@ -107,21 +107,15 @@ impl Detector {
         let mut times = StageTimes::default();
         let t0 = Instant::now();
         let config = &self.head.config;
-        let (w, h) = config.input_size(img.width(), img.height());
-        let resized;
-        let seen = if (w, h) == img.dimensions() {
-            img
-        } else {
-            resized = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
-            &resized
-        };
+        let seen = config.backbone_input(img);
+        let (w, h) = seen.dimensions();
         let (sx, sy) = (
             img.width() as f32 / w as f32,
             img.height() as f32 / h as f32,
         );
         let features = self
             .backbone
-            .extract(seen, config.use_c5)
+            .extract(&seen, config.use_c5)
             .context("running the backbone")?;
         features.validate(self.backbone.info())?;
         let input = NeckInput::from_features(&features)?;

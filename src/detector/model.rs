@@ -7,7 +7,10 @@
 //! this is 4× cheaper than upsampling first), and the RPN's 3×3 conv is an im2col product. RoIs
 //! are pooled from a thin linear reduction of the neck so the first FC layer stays small.
 
+use std::borrow::Cow;
+
 use candle_core::{D, DType, Device, Tensor, Var};
+use image::{RgbImage, imageops};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -118,10 +121,16 @@ fn full_size() -> f32 {
 }
 
 impl HeadConfig {
-    /// The size (width, height) frames of `width × height` are resized to before the backbone.
-    pub fn input_size(&self, width: u32, height: u32) -> (u32, u32) {
+    /// The frame the backbone sees: `img` resized by [`Self::input_scale`] (borrowed as is at
+    /// scale 1). Training and detection both call this, so they resample frames the same way.
+    pub fn backbone_input<'a>(&self, img: &'a RgbImage) -> Cow<'a, RgbImage> {
         let side = |v: u32| ((v as f32 * self.input_scale).round() as u32).max(1);
-        (side(width), side(height))
+        let (w, h) = (side(img.width()), side(img.height()));
+        if (w, h) == img.dimensions() {
+            Cow::Borrowed(img)
+        } else {
+            Cow::Owned(imageops::resize(img, w, h, imageops::FilterType::Triangle))
+        }
     }
 
     /// The default head for a backbone with these channel counts.

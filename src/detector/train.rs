@@ -226,9 +226,9 @@ pub fn train(
     } else {
         let mut v = Vec::with_capacity(n);
         for (item, img) in dataset.items.iter().zip(images.iter_mut()) {
-            let (w, h) = config.input_size(item.width, item.height);
-            *img = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
-            v.push(item.resized(w, h));
+            let seen = config.backbone_input(img).into_owned();
+            v.push(item.resized(seen.width(), seen.height()));
+            *img = seen;
         }
         v
     };
