@@ -50,7 +50,7 @@ pub struct TrainArgs {
     pub roi_channels: Option<usize>,
     /// Augmented copies of each training image whose features are computed once (with
     /// augmentation on); training draws among them and the original.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 2)]
     pub aug_variants: usize,
     /// Let the neck read the backbone's c5 map too (slower: the backbone is then not cut at c4).
     #[arg(long)]
@@ -132,7 +132,8 @@ fn load_backbone(path: Option<&Path>, threads: usize) -> Result<Arc<EffNetBackbo
 
 pub fn run_train(a: TrainArgs) -> Result<()> {
     let dataset = Dataset::load(&a.dataset)?;
-    let backbone = load_backbone(a.backbone.as_deref(), threads(a.threads))?;
+    let n_threads = threads(a.threads);
+    let backbone = load_backbone(a.backbone.as_deref(), n_threads)?;
     let base = if a.fast {
         TrainOptions::fast()
     } else {
@@ -185,7 +186,13 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
             "evaluation protocol (no augmentation)"
         }
     );
-    let report = train(&dataset, backbone.as_ref(), &opts, &a.out, &STOP)?;
+    // Feature caching runs one backbone pass per worker of the current rayon pool: `--threads`
+    // bounds it as it bounds tract's executor.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(n_threads)
+        .build()
+        .context("starting the training threads")?;
+    let report = pool.install(|| train(&dataset, backbone.as_ref(), &opts, &a.out, &STOP))?;
     let m = &report.best;
     eprintln!(
         "{} model in {}: best epoch {:?} (val mAP@.5 {}), cached features {:.1} s, training {:.1} s{}",

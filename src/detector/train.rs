@@ -1,5 +1,6 @@
 //! Training: feature caching, the epoch loop with augmentation, validation, checkpoints.
 
+use std::borrow::Cow;
 use std::collections::HashSet;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -12,6 +13,8 @@ use image::RgbImage;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use tract_linalg::multithread::{Executor, multithread_tract_scope};
 
 use super::augment::{AugmentParams, augment};
 use super::backbone::FeatureExtractor;
@@ -41,7 +44,10 @@ pub struct TrainOptions {
     /// Augmented copies of each training image whose features are computed once, before
     /// training; each step draws one of them or the original. The paper augments afresh every
     /// step, which means a backbone pass per image per epoch (the dominant training cost);
-    /// a few fixed variants keep most of the benefit at a fraction of the cost.
+    /// a few fixed variants keep most of the benefit at a fraction of the cost. Default 2: on the
+    /// demo's test scenes, 2, 3 and 9 copies scored alike (mean mAP@.5 over seeds 0–2: 0.639
+    /// with 2, 0.650 with 3; the seed alone moves it by ±0.1), and 2 keeps training of a
+    /// 150-frame demonstration under 150 s.
     pub aug_variants: usize,
     /// Let the neck read c5 (the stride-32, 1280-channel map); off by default, see
     /// [`HeadConfig::use_c5`].
@@ -70,7 +76,7 @@ impl Default for TrainOptions {
             val_fraction: 0.15,
             val_segments: 5,
             roi_channels: None,
-            aug_variants: 3,
+            aug_variants: 2,
             use_c5: false,
             fc_dim: None,
             roi_size: None,
@@ -237,7 +243,6 @@ pub fn train(
     } else {
         0
     };
-    let mut aug_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x4155_4721);
     let is_train: Vec<bool> = {
         let mut v = vec![false; n];
         for &i in &split.train {
@@ -265,43 +270,71 @@ pub fn train(
     } else {
         Vec::new()
     };
-    let total = n + n_variants * split.train.len();
-    let pb = util::progress(total as u64, "features");
-    let mut variants: Vec<Vec<Variant>> = Vec::with_capacity(n);
-    for (i, (item, img)) in items.iter().zip(&images).enumerate() {
+    // Jobs in a fixed order: each image's original, then its augmented copies. Each job draws
+    // from its own RNG stream (keyed by image and copy), so the cache does not depend on how
+    // jobs are spread over threads.
+    let jobs: Vec<(usize, usize)> = (0..n)
+        .flat_map(|i| {
+            let copies = if is_train[i] { n_variants } else { 0 };
+            (0..=copies).map(move |k| (i, k))
+        })
+        .collect();
+    // Each image's masks as `augment` takes them, built once rather than once per copy.
+    let masks: Vec<Vec<Option<&BoxMask>>> = items
+        .iter()
+        .map(|it| it.masks.iter().map(Option::as_ref).collect())
+        .collect();
+    let pb = util::progress(jobs.len() as u64, "features");
+    let mut variants: Vec<Vec<Variant>> = (0..n).map(|_| Vec::new()).collect();
+    // One single-threaded backbone pass (with its augmentation) per rayon worker beats one
+    // pass at a time on all cores: parts of a pass (augmentation warps, the non-matmul ops)
+    // use one core. The `sort` demonstration's 406 passes: median 61 s instead of 67 s on 2
+    // cores (5 alternating runs each). A batch of a few jobs per worker bounds the features in
+    // flight.
+    let batch_len = 4 * rayon::current_num_threads().max(1);
+    for batch in jobs.chunks(batch_len) {
         if stop.load(Ordering::SeqCst) {
             bail!(
                 "interrupted before the first epoch finished (while caching features): no model written"
             );
         }
-        let what = || format!("features of {}", item.image.display());
-        let mut v = vec![Variant {
-            input: CachedInput::new(&neck_input(backbone, img, c5).with_context(what)?),
-            boxes: item.boxes.clone(),
-            labels: item.labels.clone(),
-        }];
-        pb.inc(1);
-        if let (Some(ap), true) = (&opts.augment, is_train[i]) {
-            let masks: Vec<Option<&BoxMask>> = item.masks.iter().map(Option::as_ref).collect();
-            for _ in 0..n_variants {
-                let (aimg, b, l) = augment(
-                    img,
-                    &item.boxes,
-                    &item.labels,
-                    &masks,
-                    &pool,
-                    ap,
-                    &mut aug_rng,
-                );
-                v.push(Variant {
-                    input: CachedInput::new(&neck_input(backbone, &aimg, c5).with_context(what)?),
-                    boxes: b,
-                    labels: l,
-                });
-                pb.inc(1);
-            }
+        let computed: Vec<Result<Variant>> = batch
+            .par_iter()
+            .map(|&(i, k)| {
+                let (item, img) = (&items[i], &images[i]);
+                let what = || format!("features of {}", item.image.display());
+                let (aimg, boxes, labels) = match (&opts.augment, k) {
+                    (Some(ap), 1..) => {
+                        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x4155_4721);
+                        rng.set_stream(((i as u64) << 16) | k as u64);
+                        let (a, b, l) = augment(
+                            img,
+                            &item.boxes,
+                            &item.labels,
+                            &masks[i],
+                            &pool,
+                            ap,
+                            &mut rng,
+                        );
+                        (Cow::Owned(a), b, l)
+                    }
+                    _ => (Cow::Borrowed(img), item.boxes.clone(), item.labels.clone()),
+                };
+                let input = multithread_tract_scope(Executor::SingleThread, || {
+                    neck_input(backbone, &aimg, c5)
+                })
+                .with_context(what)?;
+                Ok(Variant {
+                    input: CachedInput::new(&input),
+                    boxes,
+                    labels,
+                })
+            })
+            .collect();
+        for (&(i, _), v) in batch.iter().zip(computed) {
+            variants[i].push(v?);
+            pb.inc(1);
         }
-        variants.push(v);
     }
     drop(images);
     pb.finish_and_clear();
