@@ -45,9 +45,9 @@ pub struct TrainOptions {
     /// training; each step draws one of them or the original. The paper augments afresh every
     /// step, which means a backbone pass per image per epoch (the dominant training cost);
     /// a few fixed variants keep most of the benefit at a fraction of the cost. Default 2: on the
-    /// demo's test scenes, 2, 3 and 9 copies scored alike (mean mAP@.5 over seeds 0–2: 0.639
-    /// with 2, 0.650 with 3; the seed alone moves it by ±0.1), and 2 keeps training of a
-    /// 150-frame demonstration under 150 s.
+    /// demo's test scenes, 2 and 3 copies scored alike (mean mAP@.5 over seeds 0–2: 0.639 with
+    /// 2, 0.650 with 3; the seed alone moves it by ±0.1) and 9 did no better than 3, and 2
+    /// keeps training of a 150-frame demonstration under 150 s.
     pub aug_variants: usize,
     /// Let the neck read c5 (the stride-32, 1280-channel map); off by default, see
     /// [`HeadConfig::use_c5`].
