@@ -100,6 +100,46 @@ impl FrameFeatures {
         (0..self.dim).map(|c| self.data[c * n + i].powi(2)).sum()
     }
 
+    /// The same descriptors on a grid twice as coarse (2×2 means, renormalised): the tracker's
+    /// wide search, which reaches twice as far for a quarter of the cells.
+    pub fn pooled2(&self) -> FrameFeatures {
+        let (gw, gh) = (self.gw.div_ceil(2), self.gh.div_ceil(2));
+        let (n, m) = (self.cells(), gw * gh);
+        let mut data = vec![0f32; self.dim * m];
+        for c in 0..self.dim {
+            let src = self.plane(c);
+            let dst = &mut data[c * m..(c + 1) * m];
+            for y in 0..self.gh {
+                for x in 0..self.gw {
+                    dst[(y / 2) * gw + x / 2] += src[y * self.gw + x];
+                }
+            }
+        }
+        let mut norm = vec![0f32; m];
+        for c in 0..self.dim {
+            for (i, v) in data[c * m..(c + 1) * m].iter().enumerate() {
+                norm[i] += v * v;
+            }
+        }
+        for c in 0..self.dim {
+            for (i, v) in data[c * m..(c + 1) * m].iter_mut().enumerate() {
+                *v = if norm[i] > 0.0 {
+                    *v / norm[i].sqrt()
+                } else {
+                    0.0
+                };
+            }
+        }
+        debug_assert_eq!(n, self.gw * self.gh);
+        FrameFeatures {
+            gw,
+            gh,
+            dim: self.dim,
+            data,
+            analysis_size: self.analysis_size,
+        }
+    }
+
     fn check(&self) -> Result<()> {
         ensure!(
             self.data.len() == self.dim * self.cells(),

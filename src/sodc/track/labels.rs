@@ -127,6 +127,38 @@ impl Grid {
     }
 }
 
+/// Labels of a `gw × gh` grid averaged onto the grid twice as coarse ([`FrameFeatures::pooled2`]).
+///
+/// [`FrameFeatures::pooled2`]: super::features::FrameFeatures::pooled2
+pub fn pool2(labels: &[f32], gw: usize, gh: usize) -> Vec<f32> {
+    let cw = gw.div_ceil(2);
+    let mut sum = vec![0f32; cw * gh.div_ceil(2)];
+    let mut cnt = vec![0f32; sum.len()];
+    for y in 0..gh {
+        for x in 0..gw {
+            let j = (y / 2) * cw + x / 2;
+            sum[j] += labels[y * gw + x];
+            cnt[j] += 1.0;
+        }
+    }
+    sum.iter().zip(&cnt).map(|(s, c)| s / c.max(1.0)).collect()
+}
+
+/// Coarse labels back on the `gw × gh` grid, each coarse cell over its 2×2 fine cells (the
+/// inverse of [`pool2`]). Not interpolated: a blurred edge would shrink the mask at the
+/// threshold, and propagation cannot grow it back afterwards.
+pub fn unpool2(coarse: &[f32], gw: usize, gh: usize) -> Vec<f32> {
+    let cw = gw.div_ceil(2);
+    debug_assert_eq!(coarse.len(), cw * gh.div_ceil(2));
+    let mut out = vec![0f32; gw * gh];
+    for y in 0..gh {
+        for x in 0..gw {
+            out[y * gw + x] = coarse[(y / 2) * cw + x / 2];
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -158,5 +190,19 @@ mod tests {
         assert_eq!((back.width(), back.height()), (1280, 720));
         assert!(back.iou(&m).unwrap() > 0.95);
         assert!(g.mask_from_labels(&vec![0.0; 80 * 48], 0.5).is_empty());
+    }
+
+    #[test]
+    fn pooling_and_unpooling_keep_a_blob() {
+        // 5×3 cells: odd sizes leave a partial coarse cell at the edges.
+        let mut l = vec![0f32; 15];
+        for i in [0, 1, 5, 6, 4] {
+            l[i] = 1.0;
+        }
+        let c = pool2(&l, 5, 3);
+        assert_eq!(c, vec![1.0, 0.0, 0.5, 0.0, 0.0, 0.0]);
+        let back = unpool2(&c, 5, 3);
+        assert_eq!(&back[..5], &[1.0, 1.0, 0.0, 0.0, 0.5]);
+        assert_eq!(&back[10..], &[0.0; 5]);
     }
 }

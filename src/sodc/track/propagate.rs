@@ -17,7 +17,7 @@ use super::TrackPoint;
 use super::affinity::{Affinity, AffinityParams};
 use super::appearance::Appearance;
 use super::features::FrameFeatures;
-use super::labels::Grid;
+use super::labels::{Grid, pool2, unpool2};
 use crate::primitives::Mask;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -29,7 +29,10 @@ pub struct PropagationParams {
     /// Distinct seed frames kept in memory as drift anchors (their tracks see the exact seed
     /// labels there); the most recent ones win when there are more.
     pub max_anchors: usize,
-    /// Soft label above which a pixel belongs to the object.
+    /// Soft label above which a pixel belongs to the object. 0.3 rather than 0.5: thin parts
+    /// (wheels, rods, handles) propagate at intermediate values and are cut at 0.5, so boxes
+    /// shrink to the object's core and the track is lost early; DAVIS J&F drops from 0.90 to
+    /// 0.83 (blobby objects bleed a little), synthetic demonstrations gain (see `docs/sodc`).
     pub threshold: f32,
     /// Lost when the mask area falls below this share of its running size.
     pub lost_area: f32,
@@ -39,6 +42,12 @@ pub struct PropagationParams {
     pub reacquire_size_factor: f32,
     /// Memory labels are sharpened towards 0/1 by this power on the odds (1: kept soft).
     pub sharpen: f32,
+    /// Search radius, in coarse (2×2-pooled) cells, of the wide search a track falls back on
+    /// when its mask shrinks suddenly: an object moved further than `affinity.radius` in one
+    /// frame, as a hand lifting or putting one down does at 10 fps (0: no wide search).
+    pub coarse_radius: usize,
+    /// The wide search runs when the mask falls below this share of its running size.
+    pub coarse_trigger: f32,
 }
 
 impl Default for PropagationParams {
@@ -47,11 +56,13 @@ impl Default for PropagationParams {
             affinity: AffinityParams::default(),
             recent: 3,
             max_anchors: 2,
-            threshold: 0.5,
+            threshold: 0.3,
             lost_area: 0.15,
             reacquire_every: 3,
             reacquire_size_factor: 3.0,
             sharpen: 1.0,
+            coarse_radius: 8,
+            coarse_trigger: 0.5,
         }
     }
 }
@@ -75,6 +86,10 @@ pub struct PassTimings {
     pub output_ms: f64,
     pub reacquire_ms: f64,
     pub reacquisitions: usize,
+    /// Frames that needed the wide search, its time, and the tracks it carried across a jump.
+    pub coarse_frames: usize,
+    pub coarse_ms: f64,
+    pub coarse_rescues: usize,
 }
 
 impl PassTimings {
@@ -87,6 +102,9 @@ impl PassTimings {
         self.output_ms += o.output_ms;
         self.reacquire_ms += o.reacquire_ms;
         self.reacquisitions += o.reacquisitions;
+        self.coarse_frames += o.coarse_frames;
+        self.coarse_ms += o.coarse_ms;
+        self.coarse_rescues += o.coarse_rescues;
     }
 }
 
@@ -174,10 +192,44 @@ pub fn run_pass(
             let s1 = Instant::now();
             let aff = Affinity::local(&f, &maps, &p.affinity);
             t.affinity_ms += ms(s1);
-            let step: Vec<StepTiming> = active
+            let search = Search {
+                fine: &aff,
+                wide: None,
+                frames: &frames,
+            };
+            let mut step: Vec<StepTiming> = active
                 .par_iter_mut()
-                .map(|a| a.step(frame, &f, &aff, &frames, &g, p))
+                .map(|a| a.step(frame, &f, &search, &g, p))
                 .collect::<Result<_>>()?;
+            if step.iter().any(|s| s.needs_coarse) {
+                // The wide search, once per frame for every track that asked for it; the others
+                // have already finished their step.
+                let s1 = Instant::now();
+                let fc = f.pooled2();
+                let mc: Vec<FrameFeatures> = maps.iter().map(|m| m.pooled2()).collect();
+                let mc: Vec<&FrameFeatures> = mc.iter().collect();
+                let wide = AffinityParams {
+                    radius: p.coarse_radius,
+                    ..p.affinity.clone()
+                };
+                let caff = Affinity::local(&fc, &mc, &wide);
+                let wide_search = Search {
+                    wide: Some(&caff),
+                    ..search
+                };
+                t.coarse_frames += 1;
+                t.coarse_ms += ms(s1);
+                let again: Vec<(usize, StepTiming)> = active
+                    .par_iter_mut()
+                    .enumerate()
+                    .filter(|(i, _)| step[*i].needs_coarse)
+                    .map(|(i, a)| Ok((i, a.step(frame, &f, &wide_search, &g, p)?)))
+                    .collect::<Result<_>>()?;
+                for (i, s) in again {
+                    t.coarse_rescues += s.coarse_rescued as usize;
+                    step[i] = s;
+                }
+            }
             for s in step {
                 t.track_frames += 1;
                 t.propagate_ms += s.propagate_ms;
@@ -239,12 +291,24 @@ pub fn run_pass(
     Ok((out, t))
 }
 
+/// One frame's affinities to the memory frames (`frames`, in slot order): the fine one, and the
+/// wide one once some track has asked for it.
+#[derive(Clone, Copy)]
+struct Search<'a> {
+    fine: &'a Affinity,
+    wide: Option<&'a Affinity>,
+    frames: &'a [u32],
+}
+
 #[derive(Default)]
 struct StepTiming {
     propagate_ms: f64,
     output_ms: f64,
     reacquire_ms: f64,
     reacquired: bool,
+    /// The step stopped before changing anything: it needs the wide search.
+    needs_coarse: bool,
+    coarse_rescued: bool,
 }
 
 impl Active {
@@ -252,13 +316,17 @@ impl Active {
         &mut self,
         frame: u32,
         f: &FrameFeatures,
-        aff: &Affinity,
-        mem_frames: &[u32],
+        search: &Search,
         g: &Grid,
         p: &PropagationParams,
     ) -> Result<StepTiming> {
         let mut st = StepTiming::default();
         let s0 = Instant::now();
+        let Search {
+            fine: aff,
+            wide: coarse,
+            frames: mem_frames,
+        } = *search;
         let slot_labels: Vec<Option<&[f32]>> = mem_frames
             .iter()
             .map(|&m| {
@@ -273,7 +341,28 @@ impl Active {
             })
             .collect();
         let mut labels = aff.propagate(&slot_labels);
-        let area = labels.iter().filter(|&&v| v > p.threshold).count() as f32;
+        let mut area = labels.iter().filter(|&&v| v > p.threshold).count() as f32;
+        if self.lost_for == 0 && p.coarse_radius > 0 && area < p.coarse_trigger * self.ref_area {
+            let Some(caff) = coarse else {
+                st.needs_coarse = true;
+                return Ok(st);
+            };
+            let pooled: Vec<Option<Vec<f32>>> = slot_labels
+                .iter()
+                .map(|l| l.map(|l| pool2(l, g.gw, g.gh)))
+                .collect();
+            let pooled: Vec<Option<&[f32]>> = pooled.iter().map(|l| l.as_deref()).collect();
+            let wide = unpool2(&caff.propagate(&pooled), g.gw, g.gh);
+            let wide_area = wide.iter().filter(|&&v| v > p.threshold).count() as f32;
+            if wide_area > area
+                && wide_area >= p.lost_area * self.ref_area
+                && wide_area <= p.reacquire_size_factor * self.ref_area
+            {
+                labels = wide;
+                area = wide_area;
+                st.coarse_rescued = true;
+            }
+        }
         st.propagate_ms = ms(s0);
 
         // A lost track may come back through its seed frame in memory (same place, same look).
@@ -339,4 +428,120 @@ fn sharpen(labels: &mut [f32], g: f32) {
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::primitives::BBox;
+    use rand::{Rng, SeedableRng};
+
+    fn unit(rng: &mut rand_chacha::ChaCha8Rng, dim: usize) -> Vec<f32> {
+        let v: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let n = v.iter().map(|a| a * a).sum::<f32>().sqrt();
+        v.into_iter().map(|a| a / n).collect()
+    }
+
+    /// A static random-textured scene with a 4×4-cell textured object whose top-left cell is at
+    /// each of `at` in turn (one frame each).
+    fn scene(gw: usize, gh: usize, at: &[(usize, usize)]) -> Vec<FrameFeatures> {
+        let dim = 12;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let bg: Vec<Vec<f32>> = (0..gw * gh).map(|_| unit(&mut rng, dim)).collect();
+        let obj: Vec<Vec<f32>> = (0..16).map(|_| unit(&mut rng, dim)).collect();
+        at.iter()
+            .map(|&(ox, oy)| {
+                let n = gw * gh;
+                let mut data = vec![0f32; dim * n];
+                for y in 0..gh {
+                    for x in 0..gw {
+                        let inside = (ox..ox + 4).contains(&x) && (oy..oy + 4).contains(&y);
+                        let v = if inside {
+                            &obj[(y - oy) * 4 + x - ox]
+                        } else {
+                            &bg[y * gw + x]
+                        };
+                        for c in 0..dim {
+                            data[c * n + y * gw + x] = v[c];
+                        }
+                    }
+                }
+                FrameFeatures {
+                    gw,
+                    gh,
+                    dim,
+                    data,
+                    analysis_size: (gw as u32 * 8, gh as u32 * 8),
+                }
+            })
+            .collect()
+    }
+
+    fn track(frames: &[FrameFeatures], p: &PropagationParams) -> Vec<TrackPoint> {
+        let (w, h) = (frames[0].gw as u32 * 8, frames[0].gh as u32 * 8);
+        let seed = PassSeed {
+            frame: 0,
+            mask: Mask::from_box(w, h, &BBox::new(32.0, 32.0, 64.0, 64.0)),
+            score: 1.0,
+        };
+        let order: Vec<u32> = (0..frames.len() as u32).collect();
+        let get = |f: u32| Ok(Arc::new(frames[f as usize].clone()));
+        let (mut pts, _) = run_pass(&order, &[seed], &get, (w, h), p, &|| {}).unwrap();
+        pts.remove(0)
+    }
+
+    #[test]
+    fn the_wide_search_carries_a_track_across_a_jump() {
+        // Frames 0–1 at cell (4, 4), then 12 cells to the right: past the fine search's reach
+        // (8 cells), within the wide one's (8 coarse cells = 16 cells).
+        let frames = scene(40, 24, &[(4, 4), (4, 4), (16, 4), (16, 4), (16, 4)]);
+        let narrow = PropagationParams {
+            coarse_radius: 0,
+            reacquire_every: 0,
+            ..PropagationParams::default()
+        };
+        let lost = track(&frames, &narrow);
+        assert_eq!(
+            lost.iter().map(|q| q.frame).collect::<Vec<_>>(),
+            [0, 1],
+            "without the wide search the track ends at the jump"
+        );
+        let wide = PropagationParams {
+            reacquire_every: 0,
+            ..PropagationParams::default()
+        };
+        let carried = track(&frames, &wide);
+        assert_eq!(
+            carried.iter().map(|q| q.frame).collect::<Vec<_>>(),
+            [0, 1, 2, 3, 4]
+        );
+        let want = BBox::new(128.0, 32.0, 160.0, 64.0);
+        for q in &carried[2..] {
+            assert!(q.bbox.iou(&want) > 0.6, "frame {}: {:?}", q.frame, q.bbox);
+        }
+    }
+
+    #[test]
+    fn the_wide_search_leaves_a_steady_track_alone() {
+        // Small moves: the fine search follows, the wide one never runs, and both settings
+        // give the same track.
+        let frames = scene(40, 24, &[(4, 4), (5, 4), (6, 5), (7, 5)]);
+        let on = track(&frames, &PropagationParams::default());
+        let off = track(
+            &frames,
+            &PropagationParams {
+                coarse_radius: 0,
+                ..PropagationParams::default()
+            },
+        );
+        assert_eq!(on.len(), 4);
+        for (a, b) in on.iter().zip(&off) {
+            assert_eq!((a.frame, a.bbox), (b.frame, b.bbox));
+        }
+        assert!(
+            on[3].bbox.iou(&BBox::new(56.0, 40.0, 88.0, 72.0)) > 0.6,
+            "{:?}",
+            on[3].bbox
+        );
+    }
 }

@@ -18,7 +18,7 @@ use crate::sodc::seed::SeedSet;
 pub const PRODUCER: &str = concat!(
     "showtell ",
     env!("CARGO_PKG_VERSION"),
-    " track: label propagation on EfficientNet-Lite0 c3+c4 (v1)"
+    " track: label propagation on EfficientNet-Lite0 c3+c4, wide search on jumps (v2)"
 );
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -53,8 +53,8 @@ impl Timings {
         let computed = self.frames - self.cached_frames;
         format!(
             "{} frames ({} from the feature cache): decode {:.1} ms/frame, backbone {:.1} ms/frame computed; \
-             passes {:.1} ms/frame wall; {} pass-frames: affinity {:.1} ms, feature load {:.1} ms; \
-             {} track-frames: propagation {:.3} ms, \
+             passes {:.1} ms/frame wall; {} pass-frames: affinity {:.1} ms, feature load {:.1} ms, \
+             wide search on {} ({:.1} ms each, {} tracks carried); {} track-frames: propagation {:.3} ms, \
              mask+RLE {:.3} ms, re-acquisition {:.3} ms ({} re-acquired); total {:.1} s",
             self.frames,
             self.cached_frames,
@@ -64,6 +64,9 @@ impl Timings {
             all.frames,
             per(all.affinity_ms, all.frames),
             per(all.features_ms, all.frames),
+            all.coarse_frames,
+            per(all.coarse_ms, all.coarse_frames),
+            all.coarse_rescues,
             all.track_frames,
             per(all.propagate_ms, all.track_frames),
             per(all.output_ms, all.track_frames),
