@@ -21,18 +21,20 @@ fn demo_runs_end_to_end_and_the_oracle_is_perfect() {
     assert_eq!(summary["oracle"]["map"], 1.0);
     assert_eq!(summary["oracle"]["f1"], 1.0);
     assert!(summary["test_annotations"].as_u64().unwrap() > 50);
-    // SODC with oracle seeds and the real tracker: measured P 0.806, R 0.474, purity 0.910 with
-    // 3 of 4 objects found exactly once (seed 0); the bar below catches regressions, not the goal.
+    // SODC with oracle seeds and the real tracker: measured P 0.723, R 0.732, purity 0.982 with
+    // all 4 objects found exactly once (seed 0; stop 11's tracker gave P 0.806, R 0.474, 3 of 4).
+    // The bar below catches regressions, not the goal.
     let sodc = &summary["sodc"];
     let objects = sodc["objects"].as_u64().unwrap();
     assert!((3..=8).contains(&objects), "{sodc}");
     assert!(sodc["precision"].as_f64().unwrap() >= 0.7, "{sodc}");
-    assert!(sodc["recall"].as_f64().unwrap() >= 0.4, "{sodc}");
+    assert!(sodc["recall"].as_f64().unwrap() >= 0.6, "{sodc}");
     assert!(sodc["purity"].as_f64().unwrap() >= 0.85, "{sodc}");
-    assert!(sodc["found_once"].as_u64().unwrap() >= 2, "{sodc}");
+    assert!(sodc["found_once"].as_u64().unwrap() >= 3, "{sodc}");
     // The detector, trained on the ground truth (reference) and on the SODC dataset, scored on
-    // the test scenes. Measured (seed 0, 3 test scenes): supervised mAP@.5 0.450, SODC-trained
-    // 0.123 (ratio 0.27; the goal is 0.9). These bars catch regressions; they are not the goal.
+    // the test scenes. Measured (seed 0, these 2 test scenes): supervised mAP@.5 0.750,
+    // SODC-trained 0.621 (ratio 0.829; the goal is 0.9; stop 11: 0.118, ratio 0.158). These bars
+    // catch regressions; they are not the goal.
     let sup = &summary["mod_supervised"];
     assert_eq!(sup["classes_matched"], 4, "{sup}");
     assert_eq!(sup["dropped_detections"], 0, "{sup}");
@@ -43,8 +45,9 @@ fn demo_runs_end_to_end_and_the_oracle_is_perfect() {
         mod_sodc["classes_matched"].as_u64().unwrap() >= 3,
         "{mod_sodc}"
     );
-    assert!(mod_sodc["map50"].as_f64().unwrap() >= 0.1, "{mod_sodc}");
+    assert!(mod_sodc["map50"].as_f64().unwrap() >= 0.4, "{mod_sodc}");
     let ratio = summary["sodc_vs_supervised_map50"].as_f64().unwrap();
+    assert!(ratio >= 0.5, "{ratio}");
     let expect = mod_sodc["map50"].as_f64().unwrap() / sup["map50"].as_f64().unwrap();
     assert!((ratio - expect).abs() < 1e-9, "{ratio} vs {expect}");
     let html = std::fs::read_to_string(out.join("index.html")).unwrap();
