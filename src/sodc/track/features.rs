@@ -104,7 +104,7 @@ impl FrameFeatures {
     /// wide search, which reaches twice as far for a quarter of the cells.
     pub fn pooled2(&self) -> FrameFeatures {
         let (gw, gh) = (self.gw.div_ceil(2), self.gh.div_ceil(2));
-        let (n, m) = (self.cells(), gw * gh);
+        let m = gw * gh;
         let mut data = vec![0f32; self.dim * m];
         for c in 0..self.dim {
             let src = self.plane(c);
@@ -130,7 +130,6 @@ impl FrameFeatures {
                 };
             }
         }
-        debug_assert_eq!(n, self.gw * self.gh);
         FrameFeatures {
             gw,
             gh,

@@ -5,7 +5,7 @@
 //! mask encoding. A track whose mask collapses is *lost* (nothing is reported) until its seed
 //! object is found again by matching the seed frame's object and background descriptors.
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -135,8 +135,7 @@ pub fn run_pass(
     on_frame: &(dyn Fn() + Sync),
 ) -> Result<(Vec<Vec<TrackPoint>>, PassTimings)> {
     let mut t = PassTimings::default();
-    let pos: std::collections::HashMap<u32, usize> =
-        order.iter().enumerate().map(|(i, &f)| (f, i)).collect();
+    let pos: HashMap<u32, usize> = order.iter().enumerate().map(|(i, &f)| (f, i)).collect();
     let mut starts: Vec<Vec<usize>> = vec![Vec::new(); order.len()];
     for (i, s) in seeds.iter().enumerate() {
         let Some(&k) = pos.get(&s.frame) else {
@@ -157,6 +156,9 @@ pub fn run_pass(
     let mut recent: VecDeque<(u32, Arc<FrameFeatures>)> = VecDeque::new();
     let mut anchors: VecDeque<(u32, Arc<FrameFeatures>)> = VecDeque::new();
     let mut grid: Option<Grid> = None;
+    // Pooled descriptors for the wide search, kept while their frame is in memory: consecutive
+    // jump frames share most of their memory.
+    let mut pooled: HashMap<u32, Arc<FrameFeatures>> = HashMap::new();
 
     for (k, &frame) in order.iter().enumerate() {
         if active.is_empty() && starts[k].is_empty() {
@@ -205,9 +207,16 @@ pub fn run_pass(
                 // The wide search, once per frame for every track that asked for it; the others
                 // have already finished their step.
                 let s1 = Instant::now();
-                let fc = f.pooled2();
-                let mc: Vec<FrameFeatures> = maps.iter().map(|m| m.pooled2()).collect();
-                let mc: Vec<&FrameFeatures> = mc.iter().collect();
+                pooled.retain(|fr, _| frames.contains(fr));
+                let mut pool = |fr: u32, x: &FrameFeatures| {
+                    pooled
+                        .entry(fr)
+                        .or_insert_with(|| Arc::new(x.pooled2()))
+                        .clone()
+                };
+                let fc = pool(frame, &f);
+                let mc: Vec<Arc<FrameFeatures>> = mem.iter().map(|(fr, x)| pool(*fr, x)).collect();
+                let mc: Vec<&FrameFeatures> = mc.iter().map(|x| x.as_ref()).collect();
                 let wide = AffinityParams {
                     radius: p.coarse_radius,
                     ..p.affinity.clone()
