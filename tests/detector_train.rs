@@ -279,6 +279,36 @@ fn same_seed_same_weights() {
     assert_ne!(a, c, "different seeds gave identical weights");
 }
 
+/// Weights depend on the thread count (candle's summation order), so `model.json` records it.
+#[test]
+fn the_model_records_its_thread_count() {
+    let root = tempfile::tempdir().unwrap();
+    make_scenes(&root.path().join("train"), 6, 5);
+    let data = Dataset::load(&root.path().join("train")).unwrap();
+    let backbone = PooledColorFeatures::new();
+    for n in [1, 2] {
+        let out = root.path().join(format!("t{n}"));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap();
+        let report = pool
+            .install(|| {
+                train(
+                    &data,
+                    &backbone,
+                    &quick_options(1),
+                    &out,
+                    &AtomicBool::new(false),
+                )
+            })
+            .unwrap();
+        assert_eq!(report.best.training.threads, Some(n));
+        let m: Manifest = showtell::util::read_json(&out.join(store::MODEL_JSON)).unwrap();
+        assert_eq!(m.training.threads, Some(n));
+    }
+}
+
 /// Counts feature extractions and raises the stop flag after a given number.
 struct StopAfter {
     inner: PooledColorFeatures,

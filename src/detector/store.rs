@@ -75,6 +75,11 @@ pub struct TrainingRecord {
     pub cosine_lr: bool,
     pub val_fraction: f32,
     pub val_segments: usize,
+    /// Worker threads training ran on. candle's reductions sum in an order that depends on it,
+    /// so the same seed gives the same weights only with the same count (`train --threads N`).
+    /// `None` in models written before it was recorded.
+    #[serde(default)]
+    pub threads: Option<usize>,
     /// `running`, `complete` or `interrupted`.
     pub status: String,
     /// Epoch (1-based) whose weights this manifest holds.

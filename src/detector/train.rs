@@ -368,6 +368,7 @@ pub fn train(
         cosine_lr: opts.cosine_lr,
         val_fraction: opts.val_fraction,
         val_segments: opts.val_segments,
+        threads: Some(rayon::current_num_threads()),
         status: "running".into(),
         epoch: 0,
         best_epoch: None,
