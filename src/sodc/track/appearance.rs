@@ -211,28 +211,14 @@ mod tests {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let dim = 8;
-        let n = gw * gh;
-        let mut data = vec![0f32; dim * n];
-        for y in 0..gh {
-            for x in 0..gw {
-                let i = y * gw + x;
-                let inside = x >= obj.0 && x < obj.2 && y >= obj.1 && y < obj.3;
-                let base = if inside { 0 } else { 1 + (x + y) % 3 };
-                let mut v: Vec<f32> = (0..dim).map(|_| rng.random_range(-0.15..0.15)).collect();
-                v[base] += 1.0;
-                let norm = v.iter().map(|a| a * a).sum::<f32>().sqrt();
-                for c in 0..dim {
-                    data[c * n + i] = v[c] / norm;
-                }
-            }
-        }
-        FrameFeatures {
-            gw,
-            gh,
-            dim,
-            data,
-            analysis_size: (gw as u32 * 8, gh as u32 * 8),
-        }
+        FrameFeatures::from_cells(gw, gh, dim, |x, y| {
+            let inside = x >= obj.0 && x < obj.2 && y >= obj.1 && y < obj.3;
+            let base = if inside { 0 } else { 1 + (x + y) % 3 };
+            let mut v: Vec<f32> = (0..dim).map(|_| rng.random_range(-0.15..0.15)).collect();
+            v[base] += 1.0;
+            let norm = v.iter().map(|a| a * a).sum::<f32>().sqrt();
+            v.into_iter().map(|a| a / norm).collect()
+        })
     }
 
     #[test]

@@ -139,6 +139,35 @@ impl FrameFeatures {
         }
     }
 
+    /// Test scenes: `cell(x, y)` gives each cell's descriptor (row by row), scattered into the
+    /// channel-major planes; analysed at 8 pixels per cell.
+    #[cfg(test)]
+    pub(crate) fn from_cells(
+        gw: usize,
+        gh: usize,
+        dim: usize,
+        mut cell: impl FnMut(usize, usize) -> Vec<f32>,
+    ) -> Self {
+        let n = gw * gh;
+        let mut data = vec![0f32; dim * n];
+        for y in 0..gh {
+            for x in 0..gw {
+                let v = cell(x, y);
+                debug_assert_eq!(v.len(), dim);
+                for (c, a) in v.into_iter().enumerate() {
+                    data[c * n + y * gw + x] = a;
+                }
+            }
+        }
+        Self {
+            gw,
+            gh,
+            dim,
+            data,
+            analysis_size: (gw as u32 * 8, gh as u32 * 8),
+        }
+    }
+
     fn check(&self) -> Result<()> {
         ensure!(
             self.data.len() == self.dim * self.cells(),

@@ -460,28 +460,14 @@ mod tests {
         let obj: Vec<Vec<f32>> = (0..16).map(|_| unit(&mut rng, dim)).collect();
         at.iter()
             .map(|&(ox, oy)| {
-                let n = gw * gh;
-                let mut data = vec![0f32; dim * n];
-                for y in 0..gh {
-                    for x in 0..gw {
-                        let inside = (ox..ox + 4).contains(&x) && (oy..oy + 4).contains(&y);
-                        let v = if inside {
-                            &obj[(y - oy) * 4 + x - ox]
-                        } else {
-                            &bg[y * gw + x]
-                        };
-                        for c in 0..dim {
-                            data[c * n + y * gw + x] = v[c];
-                        }
+                FrameFeatures::from_cells(gw, gh, dim, |x, y| {
+                    let inside = (ox..ox + 4).contains(&x) && (oy..oy + 4).contains(&y);
+                    if inside {
+                        obj[(y - oy) * 4 + x - ox].clone()
+                    } else {
+                        bg[y * gw + x].clone()
                     }
-                }
-                FrameFeatures {
-                    gw,
-                    gh,
-                    dim,
-                    data,
-                    analysis_size: (gw as u32 * 8, gh as u32 * 8),
-                }
+                })
             })
             .collect()
     }
