@@ -77,6 +77,11 @@ impl AugmentParams {
             "augment rotation_deg must be in [0, 180], got {}",
             self.rotation_deg
         );
+        anyhow::ensure!(
+            (0.0..=0.5).contains(&self.hue),
+            "augment hue must be in [0, 0.5] turns, got {}",
+            self.hue
+        );
         let (a, b) = self.paste_scale;
         anyhow::ensure!(
             a > 0.0 && a <= b && b.is_finite(),
@@ -93,7 +98,10 @@ impl Default for AugmentParams {
             brightness: 0.1,
             contrast: 0.1,
             saturation: 0.1,
-            hue: 0.1,
+            // The paper's 0.1 turns green parts yellow and teal ones blue: for a detector of
+            // particular objects among look-alikes, hue is identity. Issue 6's report: hue 0
+            // beat 0.1 on all 3 seeds, on 2 test sets (mean mAP@.5 0.639 → 0.701 and 0.520 → 0.584).
+            hue: 0.0,
             crop_scale: (0.8, 1.0),
             crop_ratio: (0.9, 1.1),
             zoom_out: (1.2, 2.0),
@@ -313,7 +321,8 @@ pub fn color_jitter(img: &mut RgbImage, p: &AugmentParams, rng: &mut impl Rng) {
                 q.iter_mut()
                     .for_each(|v| *v = ((*v - g) * s + g).clamp(0.0, 255.0));
             }),
-            _ => px.iter_mut().for_each(|q| *q = shift_hue(*q, h)),
+            _ if h != 0.0 => px.iter_mut().for_each(|q| *q = shift_hue(*q, h)),
+            _ => {}
         }
     }
     for (dst, q) in img.pixels_mut().zip(px) {

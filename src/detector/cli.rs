@@ -79,6 +79,10 @@ pub struct TrainArgs {
     /// training frames pasted onto it (default 0.5; 0 turns copy-paste off).
     #[arg(long)]
     pub paste_p: Option<f32>,
+    /// Largest hue shift of the colour jitter, in turns of the colour wheel (default 0: hues
+    /// are kept, since colour tells look-alike parts apart; the paper used 0.1).
+    #[arg(long)]
+    pub hue: Option<f32>,
     /// EfficientNet-Lite0 ONNX (default: the model cache, fetched on first use).
     #[arg(long)]
     pub backbone: Option<PathBuf>,
@@ -151,6 +155,9 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
             }
             if let Some(q) = a.paste_p {
                 p.paste_p = q;
+            }
+            if let Some(h) = a.hue {
+                p.hue = h;
             }
             p
         }),
