@@ -175,11 +175,23 @@ fn forward_and_backward_halves_join_into_one_object() {
         &set,
         &ClusterParams {
             join_directions: false,
+            duplicate_share: 1.1,
             ..Default::default()
         },
     )
     .unwrap();
     assert_eq!(split.objects.len(), 2, "forward and backward halves apart");
+    // Unjoined, the halves still share the grasp frames, where the duplicate merge finds them.
+    let merged = cluster(
+        &set,
+        &ClusterParams {
+            join_directions: false,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(merged.objects.len(), 1);
+    assert_eq!(merged.objects[0].parts.len(), 2);
 }
 
 #[test]
@@ -302,4 +314,67 @@ fn overlap_similarity_groups_short_pieces_of_one_track_but_not_two_objects() {
         .collect();
     groups.sort();
     assert_eq!(groups, vec![vec![0, 1, 2], vec![3, 4]]);
+}
+
+#[test]
+fn a_group_of_trackers_lost_early_joins_its_object_and_keeps_its_frames() {
+    use showtell::primitives::Mask;
+    use showtell::sodc::assemble::{AssembleParams, assemble};
+    let (w, h) = (320u32, 240u32);
+    let a = BBox::new(40.0, 40.0, 100.0, 100.0);
+    let b = BBox::new(200.0, 120.0, 260.0, 200.0);
+    let with_mask = |id: u32, seed: u32, frames: std::ops::Range<u32>, bb: BBox| {
+        let mut t = track(id, seed, frames, |_| bb);
+        for p in &mut t.points {
+            let m = Mask::from_box(w, h, &bb);
+            p.bbox = m.bbox().unwrap();
+            p.mask = Some(m.to_coco());
+        }
+        t
+    };
+    // Object A: three trackers over the whole video, and eight seeded late that only hold it
+    // from frame 20 (Jaccard 10/30 to the others: a group of their own). Object B: three.
+    let mut tracks: Vec<Track> = (0..3).map(|i| with_mask(i, 2 + i, 0..30, a)).collect();
+    tracks.extend((3..11).map(|i| with_mask(i, 20 + i % 8, 20..30, a)));
+    tracks.extend((11..14).map(|i| with_mask(i, 5 + i, 0..30, b)));
+    let set = TrackSet::new(
+        VideoRef {
+            num_frames: 30,
+            width: w,
+            height: h,
+            fps: 10.0,
+            sha256: None,
+            path: None,
+        },
+        "late group",
+        tracks,
+    );
+    let apart = cluster(
+        &set,
+        &ClusterParams {
+            duplicate_share: 1.1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(apart.objects.len(), 3, "{:?}", apart.objects);
+
+    let c = cluster(&set, &ClusterParams::default()).unwrap();
+    assert_eq!(c.objects.len(), 2, "{:?}", c.objects);
+    let o = &c.objects[0];
+    assert_eq!(o.units.len(), 11);
+    assert_eq!(o.parts.len(), 2);
+    assert_eq!(o.first_seed_frame, 2);
+    assert!(c.objects[1].parts.is_empty());
+    // Frames 0..20 have 3 of A's 11 trackers: below 0.3 of all of them, but all of the part
+    // that is there, so A keeps every frame.
+    let asm = assemble(&set, &c, &AssembleParams::default()).unwrap();
+    let frames_of = |l: u32| asm.items.iter().filter(|i| i.label == l).count();
+    assert_eq!(frames_of(0), 30);
+    assert_eq!(frames_of(1), 30);
+    assert!(
+        asm.items
+            .iter()
+            .all(|i| i.bbox == if i.label == 0 { a } else { b })
+    );
 }

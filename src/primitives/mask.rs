@@ -222,6 +222,11 @@ impl Mask {
         }
     }
 
+    /// Clears pixel `i` (row-major index).
+    pub fn clear_index(&mut self, i: usize) {
+        self.words[i / 64] &= !(1 << (i % 64));
+    }
+
     /// Pixels set in at least `min_votes` of `masks` (the SODC ≥ 50 % merge).
     pub fn vote(masks: &[&Mask], min_votes: usize) -> Result<Mask> {
         let first = masks.first().context("vote over zero masks")?;

@@ -1,6 +1,8 @@
 //! SODC step 4: per frame and object, merge the group's masks by vote into one dataset item.
 
 use anyhow::{Context, Result};
+use image::{GrayImage, Luma};
+use imageproc::region_labelling::{Connectivity, connected_components};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -21,6 +23,12 @@ pub struct AssembleParams {
     /// Two objects whose merged boxes overlap more than this in one frame are the same pixels
     /// claimed twice; only the better-supported one is kept, so no region carries two labels.
     pub exclusive_iou: f64,
+    /// An object is one piece: pieces of a merged mask closer than about this fraction of the
+    /// frame's longer side join into one group, and groups with less than `min_piece_fraction`
+    /// of the largest group's pixels are dropped. Trackers leave stray cells on the objects and
+    /// shadows next to theirs; one stray cell stretches the box (0 keeps every piece).
+    pub piece_gap: f64,
+    pub min_piece_fraction: f64,
     /// Merged masks smaller than this many pixels are dropped.
     pub min_area: u64,
 }
@@ -31,6 +39,8 @@ impl Default for AssembleParams {
             vote_fraction: 0.5,
             min_support: 0.3,
             exclusive_iou: 0.7,
+            piece_gap: 0.02,
+            min_piece_fraction: 0.5,
             min_area: 16,
         }
     }
@@ -94,6 +104,7 @@ pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Resu
             let labels = &c.frame_labels[f as usize];
             let mut stats = vec![[0u32; 4]; n_obj];
             let mut items = Vec::new();
+            let mut candidates: Vec<Candidate> = Vec::new();
             for o in &c.objects {
                 // (unit, track, step-3a label) of this object's boxes in frame f.
                 let mut boxes: Vec<(u32, u32, i32)> = labels
@@ -110,7 +121,21 @@ pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Resu
                     stats[o.id as usize][1] += 1;
                     continue;
                 };
-                let needed = (params.min_support * o.units.len() as f64).ceil().max(1.0) as usize;
+                // Units that could vote here: all of them, or for a merged object the parts
+                // with a box in this frame.
+                let voters = if o.parts.is_empty() {
+                    o.units.len()
+                } else {
+                    o.parts
+                        .iter()
+                        .filter(|p| {
+                            p.iter()
+                                .any(|u| boxes.binary_search_by_key(u, |b| b.0).is_ok())
+                        })
+                        .map(Vec::len)
+                        .sum()
+                };
+                let needed = (params.min_support * voters as f64).ceil().max(1.0) as usize;
                 if support < needed {
                     stats[o.id as usize][1] += 1;
                     continue;
@@ -128,17 +153,35 @@ pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Resu
                 let refs: Vec<&Mask> = masks.iter().collect();
                 let min_votes = (params.vote_fraction * refs.len() as f64).ceil().max(1.0) as usize;
                 let merged = Mask::vote(&refs, min_votes)?;
-                let Some(bbox) = merged.bbox().filter(|_| merged.area() >= params.min_area) else {
-                    stats[o.id as usize][2] += 1;
+                candidates.push(Candidate {
+                    label: o.id,
+                    merged,
+                    support: support as u32,
+                    units: voters as u32,
+                });
+            }
+            if params.piece_gap > 0.0 {
+                let cell = (params.piece_gap * w.max(h) as f64).round().max(1.0) as u32;
+                for c in &mut candidates {
+                    keep_main_pieces(&mut c.merged, cell, params.min_piece_fraction);
+                }
+            }
+            for c in candidates {
+                let Some(bbox) = c
+                    .merged
+                    .bbox()
+                    .filter(|_| c.merged.area() >= params.min_area)
+                else {
+                    stats[c.label as usize][2] += 1;
                     continue;
                 };
                 items.push(DatasetItem {
                     frame: f,
-                    label: o.id,
+                    label: c.label,
                     bbox,
-                    mask: merged.to_coco(),
-                    support: support as u32,
-                    score: support as f32 / o.units.len() as f32,
+                    mask: c.merged.to_coco(),
+                    support: c.support,
+                    score: c.support as f32 / c.units as f32,
                 });
             }
             // Exclusivity: best-supported first, drop later items overlapping a kept one.
@@ -184,6 +227,71 @@ pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Resu
     })
 }
 
+/// One object's merged mask in one frame, before its minor pieces are dropped.
+struct Candidate {
+    label: u32,
+    merged: Mask,
+    support: u32,
+    units: u32,
+}
+
+/// Clears the minor pieces of `m`: set pixels are binned into `cell`×`cell` cells, cells that
+/// touch (8-connected) form a group, and groups with less than `min_fraction` of the largest
+/// group's pixels are cleared. Binning joins pieces a few pixels apart (fingers across a held
+/// part) at the cost of a labelling on a grid `cell`² times smaller than the frame.
+fn keep_main_pieces(m: &mut Mask, cell: u32, min_fraction: f64) {
+    let (w, h) = (m.width(), m.height());
+    let (gw, gh) = (w.div_ceil(cell), h.div_ceil(cell));
+    let cell_of = |i: usize| {
+        let (x, y) = ((i % w as usize) as u32, (i / w as usize) as u32);
+        ((y / cell) * gw + x / cell) as usize
+    };
+    let set_bits = |words: &[u64]| -> Vec<usize> {
+        let mut v = Vec::new();
+        for (wi, &word) in words.iter().enumerate() {
+            let mut b = word;
+            while b != 0 {
+                v.push(wi * 64 + b.trailing_zeros() as usize);
+                b &= b - 1;
+            }
+        }
+        v
+    };
+    let pixels = set_bits(m.words());
+    let mut count = vec![0u64; (gw * gh) as usize];
+    for &i in &pixels {
+        count[cell_of(i)] += 1;
+    }
+    let grid = GrayImage::from_fn(gw, gh, |x, y| {
+        Luma([if count[(y * gw + x) as usize] > 0 {
+            255
+        } else {
+            0
+        }])
+    });
+    let labels = connected_components(&grid, Connectivity::Eight, Luma([0u8]));
+    let label_of = |c: usize| labels.as_raw()[c] as usize;
+    let groups = labels.as_raw().iter().copied().max().unwrap_or(0) as usize;
+    if groups < 2 {
+        return;
+    }
+    let mut area = vec![0u64; groups + 1];
+    for (c, n) in count.iter().enumerate() {
+        area[label_of(c)] += n;
+    }
+    let largest = area[1..].iter().copied().max().unwrap_or(0) as f64;
+    let keep: Vec<bool> = area
+        .iter()
+        .map(|&a| a as f64 >= min_fraction * largest)
+        .collect();
+    for i in pixels {
+        let l = label_of(cell_of(i));
+        if !keep[l] {
+            m.clear_index(i);
+        }
+    }
+}
+
 /// Most common non-noise label and its count; ties go to the smaller label.
 fn mode(labels: impl Iterator<Item = i32>) -> Option<(i32, usize)> {
     let mut v: Vec<i32> = labels.filter(|l| *l != NOISE).collect();
@@ -203,6 +311,42 @@ fn mode(labels: impl Iterator<Item = i32>) -> Option<(i32, usize)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn rect(m: &mut Mask, x0: u32, y0: u32, x1: u32, y1: u32) {
+        for y in y0..y1 {
+            for x in x0..x1 {
+                m.set(x, y, true);
+            }
+        }
+    }
+
+    #[test]
+    fn a_stray_piece_is_dropped_and_a_split_piece_kept() {
+        let mut m = Mask::new(200, 100);
+        // The object, cut in two by a 4-px finger: one piece at a 13-px grid.
+        rect(&mut m, 10, 10, 40, 50);
+        rect(&mut m, 44, 10, 70, 50);
+        // A stray cell far off on another object.
+        rect(&mut m, 150, 70, 158, 78);
+        keep_main_pieces(&mut m, 13, 0.5);
+        assert_eq!(m.area(), 30 * 40 + 26 * 40);
+        let b = m.bbox().unwrap();
+        assert_eq!((b.x0, b.y0, b.x1, b.y1), (10.0, 10.0, 70.0, 50.0));
+    }
+
+    #[test]
+    fn two_large_pieces_both_stay() {
+        // A hand across the middle leaves two halves far apart; neither is minor.
+        let mut m = Mask::new(200, 100);
+        rect(&mut m, 10, 10, 40, 50);
+        rect(&mut m, 120, 10, 145, 50);
+        let before = m.clone();
+        keep_main_pieces(&mut m, 13, 0.5);
+        assert_eq!(m, before);
+        // With a stricter fraction only the larger half is left.
+        keep_main_pieces(&mut m, 13, 0.9);
+        assert_eq!(m.area(), 30 * 40);
+    }
 
     #[test]
     fn mode_prefers_count_then_smaller_label() {

@@ -92,6 +92,11 @@ pub struct ClusterParams {
     /// follows the hand, not an object: false seeds on the hand agree with each other as well
     /// as real ones do. Held objects match the hand box only while held, and rarely at IoU 0.5.
     pub max_hand_follow: f64,
+    /// Two kept groups whose most common step-3a cluster is the same one in at least this share
+    /// of the frames where both have boxes are one object, split because some of its trackers
+    /// were lost for part of the video (their Jaccard to the rest fell below eps); they are
+    /// merged. Above 1 never merges.
+    pub duplicate_share: f64,
 }
 
 impl Default for ClusterParams {
@@ -107,6 +112,7 @@ impl Default for ClusterParams {
             min_group_tracks: 2,
             min_group_fraction: 0.2,
             max_hand_follow: 0.5,
+            duplicate_share: 0.5,
         }
     }
 }
@@ -149,6 +155,11 @@ pub struct ObjectGroup {
     /// Earliest seed frame of the group: when the object was first grasped.
     pub first_seed_frame: u32,
     pub num_seed_frames: usize,
+    /// The step-3c groups merged into this object (see [`ClusterParams::duplicate_share`]),
+    /// each sorted; empty when it was one group. Step 4 counts support per part, so that a
+    /// part seen only late in the video does not starve the frames before it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub parts: Vec<Vec<u32>>,
 }
 
 /// The outcome of steps 3a–3c, kept whole so a report can show why each track went where.
@@ -348,9 +359,10 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
             kept.push(g);
         }
     }
+    let kept = merge_duplicates(kept, set, &units, &frame_labels, params.duplicate_share);
     let mut objects: Vec<ObjectGroup> = kept
         .into_iter()
-        .map(|g| {
+        .map(|(g, parts)| {
             let mut seeds: Vec<u32> = g.iter().map(|&u| units[u as usize].seed_frame).collect();
             seeds.sort_unstable();
             seeds.dedup();
@@ -359,6 +371,7 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
                 first_seed_frame: seeds[0],
                 num_seed_frames: seeds.len(),
                 units: g,
+                parts,
             }
         })
         .collect();
@@ -377,6 +390,103 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
         objects,
         timings,
     })
+}
+
+/// Frames two groups must share before their labels are compared.
+const MIN_SHARED_FRAMES: usize = 5;
+
+/// Joins groups that claim the same step-3a cluster in at least `share` of their shared frames
+/// (see [`ClusterParams::duplicate_share`]). Returns each object's units (sorted) and, when
+/// several groups made it, those groups.
+fn merge_duplicates(
+    groups: Vec<Vec<u32>>,
+    set: &TrackSet,
+    units: &[Unit],
+    frame_labels: &[Vec<(u32, i32)>],
+    share: f64,
+) -> Vec<(Vec<u32>, Vec<Vec<u32>>)> {
+    if groups.len() < 2 || share > 1.0 {
+        return groups.into_iter().map(|g| (g, Vec::new())).collect();
+    }
+    let modes: Vec<Vec<Option<i32>>> = groups
+        .iter()
+        .map(|g| group_modes(set, units, g, frame_labels))
+        .collect();
+    let mut root: Vec<usize> = (0..groups.len()).collect();
+    fn find(root: &mut [usize], mut i: usize) -> usize {
+        while root[i] != i {
+            root[i] = root[root[i]];
+            i = root[i];
+        }
+        i
+    }
+    for a in 0..groups.len() {
+        for b in a + 1..groups.len() {
+            let (mut both, mut same) = (0usize, 0usize);
+            for (x, y) in modes[a].iter().zip(&modes[b]) {
+                if let (Some(x), Some(y)) = (x, y) {
+                    both += 1;
+                    same += usize::from(x == y);
+                }
+            }
+            if both >= MIN_SHARED_FRAMES && same as f64 >= share * both as f64 {
+                let (ra, rb) = (find(&mut root, a), find(&mut root, b));
+                root[ra.max(rb)] = ra.min(rb);
+            }
+        }
+    }
+    let mut merged: Vec<Vec<Vec<u32>>> = vec![Vec::new(); groups.len()];
+    for (i, mut g) in groups.into_iter().enumerate() {
+        g.sort_unstable();
+        let r = find(&mut root, i);
+        merged[r].push(g);
+    }
+    merged
+        .into_iter()
+        .filter(|parts| !parts.is_empty())
+        .map(|parts| {
+            let mut all: Vec<u32> = parts.concat();
+            all.sort_unstable();
+            (all, if parts.len() > 1 { parts } else { Vec::new() })
+        })
+        .collect()
+}
+
+/// Per frame, the most common non-noise step-3a label among group `g`'s boxes (ties: the
+/// smaller label), or `None` where it has no such box.
+fn group_modes(
+    set: &TrackSet,
+    units: &[Unit],
+    g: &[u32],
+    frame_labels: &[Vec<(u32, i32)>],
+) -> Vec<Option<i32>> {
+    let mut in_group = vec![false; set.tracks.len()];
+    for &u in g {
+        for &t in &units[u as usize].tracks {
+            in_group[t as usize] = true;
+        }
+    }
+    frame_labels
+        .iter()
+        .map(|fl| {
+            let mut labels: Vec<i32> = fl
+                .iter()
+                .filter(|(t, l)| in_group[*t as usize] && *l != NOISE)
+                .map(|(_, l)| *l)
+                .collect();
+            labels.sort_unstable();
+            let mut best: Option<(i32, usize)> = None;
+            let mut i = 0;
+            while i < labels.len() {
+                let n = labels[i..].iter().take_while(|l| **l == labels[i]).count();
+                if best.is_none_or(|(_, bn)| n > bn) {
+                    best = Some((labels[i], n));
+                }
+                i += n;
+            }
+            best.map(|(l, _)| l)
+        })
+        .collect()
 }
 
 /// Share of the frames where group `g` has boxes in which its consensus box (the mean of its
