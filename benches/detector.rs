@@ -323,6 +323,8 @@ fn main() -> anyhow::Result<()> {
         ("with augmentation", Some(AugmentParams::default())),
     ] {
         let opts = TrainOptions {
+            // Issue 6's speed target is for the paper's 10 epochs (the default is 20).
+            epochs: 10,
             augment,
             ..TrainOptions::default()
         };

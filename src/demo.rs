@@ -52,7 +52,7 @@ pub struct DemoArgs {
     /// Do not train the supervised reference (the detector trained on the exact ground truth).
     #[arg(long)]
     pub skip_supervised: bool,
-    /// Training epochs of each detector (default: `showtell train`'s, 10).
+    /// Training epochs of each detector (default: `showtell train`'s, 20).
     #[arg(long)]
     pub epochs: Option<usize>,
 }

@@ -27,7 +27,7 @@ pub struct TrainArgs {
     /// The paper's fast on-robot setting: 5 epochs.
     #[arg(long)]
     pub fast: bool,
-    /// Epochs (default 10, or 5 with --fast).
+    /// Epochs (default 20, or 5 with --fast; the paper used 10).
     #[arg(long)]
     pub epochs: Option<usize>,
     #[arg(long, default_value_t = 10)]

@@ -28,7 +28,7 @@ use crate::coco::{CocoDetection, CocoGt};
 use crate::primitives::BBox;
 use crate::util;
 
-/// Training settings; defaults are the paper's (Adam, lr 3e-4, 10 epochs, batch 10).
+/// Training settings; defaults are the paper's (Adam, lr 3e-4, batch 10) except the epochs.
 #[derive(Clone, Debug)]
 pub struct TrainOptions {
     pub epochs: usize,
@@ -68,7 +68,11 @@ pub struct TrainOptions {
 impl Default for TrainOptions {
     fn default() -> Self {
         Self {
-            epochs: 10,
+            // The paper's 10 drew fresh augmentations every step; here each image has a few
+            // augmented copies cached, and a second pass over them still helps. Issue 6's
+            // report: 20 beat 10 on all 3 seeds and 2 test sets (mean mAP@.5 0.701 → 0.767 on
+            // the demo's 3 scenes, 0.584 → 0.680 on 10 others), at about 35 s more training.
+            epochs: 20,
             batch_size: 10,
             lr: 3e-4,
             seed: 0,

@@ -48,6 +48,13 @@ pub struct PropagationParams {
     pub coarse_radius: usize,
     /// The wide search runs when the mask falls below this share of its running size.
     pub coarse_trigger: f32,
+    /// Every this many carried frames, the frame joins the memory as a keyframe, with each
+    /// track's labels there (0: none). The recent frames alone forget an object within
+    /// `recent` frames of a hand passing over it; a keyframe from before remembers it, as the
+    /// memory of STM-style trackers does.
+    pub keyframe_every: usize,
+    /// Keyframes kept in memory (the newest).
+    pub max_keyframes: usize,
 }
 
 impl Default for PropagationParams {
@@ -63,6 +70,11 @@ impl Default for PropagationParams {
             sharpen: 1.0,
             coarse_radius: 8,
             coarse_trigger: 0.5,
+            // Every 10th frame, one kept: on 8 synthetic demonstrations (4 of them not used to
+            // choose it) mean dataset P 0.796 → 0.840, R 0.797 → 0.839; DAVIS J&F unchanged
+            // (0.832). Every 5 (2 kept) and every 15 (1 kept) were worse (docs/sodc/tracking.md).
+            keyframe_every: 10,
+            max_keyframes: 1,
         }
     }
 }
@@ -114,6 +126,8 @@ struct Active {
     seed_labels: Arc<Vec<f32>>,
     /// Labels of the most recent frames, newest last.
     history: VecDeque<(u32, Arc<Vec<f32>>)>,
+    /// Labels at the keyframes in memory, oldest first.
+    keyframes: VecDeque<(u32, Arc<Vec<f32>>)>,
     /// Running mask size in cells.
     ref_area: f32,
     seed_area: f32,
@@ -155,6 +169,8 @@ pub fn run_pass(
     let mut done: Vec<Option<Vec<TrackPoint>>> = vec![None; seeds.len()];
     let mut recent: VecDeque<(u32, Arc<FrameFeatures>)> = VecDeque::new();
     let mut anchors: VecDeque<(u32, Arc<FrameFeatures>)> = VecDeque::new();
+    let mut keyframes: VecDeque<(u32, Arc<FrameFeatures>)> = VecDeque::new();
+    let mut carried = 0usize;
     let mut grid: Option<Grid> = None;
     // Pooled descriptors for the wide search, kept while their frame is in memory: consecutive
     // jump frames share most of their memory.
@@ -164,6 +180,7 @@ pub fn run_pass(
         if active.is_empty() && starts[k].is_empty() {
             // Nothing to carry yet: skip the frame (no features needed).
             recent.clear();
+            keyframes.clear();
             on_frame();
             continue;
         }
@@ -182,12 +199,14 @@ pub fn run_pass(
         t.frames += 1;
 
         if !active.is_empty() {
-            // Memory: anchors not already among the recent frames, then the recent frames.
-            let mut mem: Vec<(u32, &FrameFeatures)> = anchors
-                .iter()
-                .filter(|(a, _)| !recent.iter().any(|(r, _)| r == a))
-                .map(|(a, x)| (*a, x.as_ref()))
-                .collect();
+            // Memory: anchors and keyframes not already among the recent frames, then the
+            // recent frames.
+            let mut mem: Vec<(u32, &FrameFeatures)> = Vec::new();
+            for (a, x) in anchors.iter().chain(&keyframes) {
+                if !recent.iter().any(|(r, _)| r == a) && !mem.iter().any(|(m, _)| m == a) {
+                    mem.push((*a, x.as_ref()));
+                }
+            }
             mem.extend(recent.iter().map(|(r, x)| (*r, x.as_ref())));
             let frames: Vec<u32> = mem.iter().map(|(a, _)| *a).collect();
             let maps: Vec<&FrameFeatures> = mem.iter().map(|(_, x)| *x).collect();
@@ -264,6 +283,7 @@ pub fn run_pass(
                 seed_frame: frame,
                 seed_labels: labels.clone(),
                 history: VecDeque::from([(frame, labels)]),
+                keyframes: VecDeque::new(),
                 ref_area: area.max(1.0),
                 seed_area: area.max(1.0),
                 lost_for: 0,
@@ -275,6 +295,21 @@ pub fn run_pass(
             anchors.push_back((frame, f.clone()));
             while anchors.len() > p.max_anchors {
                 anchors.pop_front();
+            }
+        }
+        carried += 1;
+        if p.keyframe_every > 0 && p.max_keyframes > 0 && carried.is_multiple_of(p.keyframe_every) {
+            keyframes.push_back((frame, f.clone()));
+            while keyframes.len() > p.max_keyframes {
+                keyframes.pop_front();
+            }
+            for a in &mut active {
+                if let Some((h, l)) = a.history.back().filter(|(h, _)| *h == frame) {
+                    a.keyframes.push_back((*h, l.clone()));
+                }
+                while a.keyframes.len() > p.max_keyframes {
+                    a.keyframes.pop_front();
+                }
             }
         }
         recent.push_back((frame, f));
@@ -344,6 +379,7 @@ impl Active {
                 } else {
                     self.history
                         .iter()
+                        .chain(&self.keyframes)
                         .find(|(h, _)| *h == m)
                         .map(|(_, l)| l.as_slice())
                 }
@@ -470,6 +506,63 @@ mod tests {
                 })
             })
             .collect()
+    }
+
+    /// Like [`scene`], but in frames where `covered` is set a hand (cells of its own texture)
+    /// lies over the object.
+    fn covered_scene(gw: usize, gh: usize, at: &[((usize, usize), bool)]) -> Vec<FrameFeatures> {
+        let dim = 12;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let hand: Vec<Vec<f32>> = (0..16).map(|_| unit(&mut rng, dim)).collect();
+        let pos: Vec<(usize, usize)> = at.iter().map(|a| a.0).collect();
+        let mut frames = scene(gw, gh, &pos);
+        for (f, &((ox, oy), covered)) in frames.iter_mut().zip(at) {
+            if covered {
+                let src = f.clone();
+                *f = FrameFeatures::from_cells(gw, gh, dim, |x, y| {
+                    if (ox..ox + 4).contains(&x) && (oy..oy + 4).contains(&y) {
+                        hand[(y - oy) * 4 + x - ox].clone()
+                    } else {
+                        (0..dim)
+                            .map(|c| src.data[c * gw * gh + y * gw + x])
+                            .collect()
+                    }
+                });
+            }
+        }
+        frames
+    }
+
+    #[test]
+    fn a_keyframe_brings_an_object_back_after_a_hand_covered_it() {
+        // The object slides from cell (4, 4) to (20, 4) by frame 4 and rests there; a hand
+        // covers it in frames 10–14 (longer than the 3 recent frames) and leaves. The seed
+        // frame is 16 cells away, so only a keyframe from before the hand remembers it.
+        let mut at: Vec<((usize, usize), bool)> = (0..5).map(|k| ((4 + 4 * k, 4), false)).collect();
+        at.extend((5..18).map(|f| ((20, 4), (10..15).contains(&f))));
+        let frames = covered_scene(40, 24, &at);
+        let base = PropagationParams {
+            coarse_radius: 0,
+            reacquire_every: 0,
+            ..PropagationParams::default()
+        };
+        let frames_of = |pts: &[TrackPoint]| pts.iter().map(|q| q.frame).collect::<Vec<_>>();
+        let forgot = track(&frames, &base);
+        assert_eq!(frames_of(&forgot), (0..10).collect::<Vec<_>>());
+        let kept = track(
+            &frames,
+            &PropagationParams {
+                keyframe_every: 8,
+                max_keyframes: 1,
+                ..base
+            },
+        );
+        let after: Vec<&TrackPoint> = kept.iter().filter(|q| q.frame >= 15).collect();
+        assert_eq!(after.len(), 3, "{:?}", frames_of(&kept));
+        let want = BBox::new(160.0, 32.0, 192.0, 64.0);
+        for q in after {
+            assert!(q.bbox.iou(&want) > 0.6, "frame {}: {:?}", q.frame, q.bbox);
+        }
     }
 
     fn track(frames: &[FrameFeatures], p: &PropagationParams) -> Vec<TrackPoint> {

@@ -18,7 +18,7 @@ use crate::sodc::seed::SeedSet;
 pub const PRODUCER: &str = concat!(
     "showtell ",
     env!("CARGO_PKG_VERSION"),
-    " track: label propagation on EfficientNet-Lite0 c3+c4, wide search on jumps (v2)"
+    " track: label propagation on EfficientNet-Lite0 c3+c4, wide search on jumps, keyframes (v3)"
 );
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
