@@ -21,33 +21,34 @@ fn demo_runs_end_to_end_and_the_oracle_is_perfect() {
     assert_eq!(summary["oracle"]["map"], 1.0);
     assert_eq!(summary["oracle"]["f1"], 1.0);
     assert!(summary["test_annotations"].as_u64().unwrap() > 50);
-    // SODC with oracle seeds and the real tracker: measured P 0.723, R 0.732, purity 0.982 with
-    // all 4 objects found exactly once (seed 0; stop 11's tracker gave P 0.806, R 0.474, 3 of 4).
+    // SODC with oracle seeds and the real tracker: measured P 0.905, R 0.914, purity 0.985 with
+    // all 4 objects found exactly once (seed 0; stop 12: P 0.723, R 0.732; stop 11: 0.806,
+    // 0.474, 3 of 4).
     // The bar below catches regressions, not the goal.
     let sodc = &summary["sodc"];
     let objects = sodc["objects"].as_u64().unwrap();
     assert!((3..=8).contains(&objects), "{sodc}");
-    assert!(sodc["precision"].as_f64().unwrap() >= 0.7, "{sodc}");
-    assert!(sodc["recall"].as_f64().unwrap() >= 0.6, "{sodc}");
-    assert!(sodc["purity"].as_f64().unwrap() >= 0.85, "{sodc}");
-    assert!(sodc["found_once"].as_u64().unwrap() >= 3, "{sodc}");
+    assert!(sodc["precision"].as_f64().unwrap() >= 0.85, "{sodc}");
+    assert!(sodc["recall"].as_f64().unwrap() >= 0.85, "{sodc}");
+    assert!(sodc["purity"].as_f64().unwrap() >= 0.9, "{sodc}");
+    assert!(sodc["found_once"].as_u64().unwrap() >= 4, "{sodc}");
     // The detector, trained on the ground truth (reference) and on the SODC dataset, scored on
-    // the test scenes. Measured (seed 0, these 2 test scenes): supervised mAP@.5 0.750,
-    // SODC-trained 0.621 (ratio 0.829; the goal is 0.9; stop 11: 0.118, ratio 0.158). These bars
-    // catch regressions; they are not the goal.
+    // the test scenes. Measured (seed 0, these 2 test scenes): supervised mAP@.5 0.795,
+    // SODC-trained 0.715 (ratio 0.900; stop 12: 0.750, 0.621, ratio 0.829; stop 11: ratio
+    // 0.158). These bars catch regressions; they are not the goal.
     let sup = &summary["mod_supervised"];
     assert_eq!(sup["classes_matched"], 4, "{sup}");
     assert_eq!(sup["dropped_detections"], 0, "{sup}");
-    assert!(sup["map50"].as_f64().unwrap() >= 0.55, "{sup}");
-    assert!(sup["mar100"].as_f64().unwrap() >= 0.35, "{sup}");
+    assert!(sup["map50"].as_f64().unwrap() >= 0.65, "{sup}");
+    assert!(sup["mar100"].as_f64().unwrap() >= 0.45, "{sup}");
     let mod_sodc = &summary["mod_sodc"];
     assert!(
         mod_sodc["classes_matched"].as_u64().unwrap() >= 3,
         "{mod_sodc}"
     );
-    assert!(mod_sodc["map50"].as_f64().unwrap() >= 0.4, "{mod_sodc}");
+    assert!(mod_sodc["map50"].as_f64().unwrap() >= 0.55, "{mod_sodc}");
     let ratio = summary["sodc_vs_supervised_map50"].as_f64().unwrap();
-    assert!(ratio >= 0.5, "{ratio}");
+    assert!(ratio >= 0.75, "{ratio}");
     let expect = mod_sodc["map50"].as_f64().unwrap() / sup["map50"].as_f64().unwrap();
     assert!((ratio - expect).abs() < 1e-9, "{ratio} vs {expect}");
     let html = std::fs::read_to_string(out.join("index.html")).unwrap();
