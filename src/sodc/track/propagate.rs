@@ -544,6 +544,7 @@ mod tests {
         let base = PropagationParams {
             coarse_radius: 0,
             reacquire_every: 0,
+            keyframe_every: 0,
             ..PropagationParams::default()
         };
         let frames_of = |pts: &[TrackPoint]| pts.iter().map(|q| q.frame).collect::<Vec<_>>();
