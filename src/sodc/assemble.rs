@@ -28,6 +28,7 @@ pub struct AssembleParams {
     /// of the largest group's pixels are dropped. Trackers leave stray cells on the objects and
     /// shadows next to theirs; one stray cell stretches the box (0 keeps every piece).
     pub piece_gap: f64,
+    /// Groups of pieces below this share of the largest group's pixels are dropped.
     pub min_piece_fraction: f64,
     /// Merged masks smaller than this many pixels are dropped.
     pub min_area: u64,
