@@ -1,6 +1,7 @@
 //! SODC step 3 on hand-built track sets: the paper's Figure 3 and the min-samples readings.
 
-use showtell::primitives::BBox;
+use showtell::primitives::{BBox, Mask};
+use showtell::sodc::assemble::{AssembleParams, assemble};
 use showtell::sodc::cluster::{ClusterParams, Discard, MinSamples, TrackSimilarity, cluster};
 use showtell::sodc::track::{Direction, SeedRef, Track, TrackPoint, TrackSet, VideoRef};
 
@@ -32,6 +33,36 @@ fn video() -> VideoRef {
         num_frames: T,
         width: 640,
         height: 480,
+        fps: 10.0,
+        sha256: None,
+        path: None,
+    }
+}
+
+/// A track over `frames` on a `w`×`h` video whose mask in each frame is the box `f` gives (its
+/// box then is the mask's).
+fn masked_track(
+    id: u32,
+    seed_frame: u32,
+    frames: std::ops::Range<u32>,
+    (w, h): (u32, u32),
+    f: impl Fn(u32) -> BBox,
+) -> Track {
+    let mut t = track(id, seed_frame, frames, |_| BBox::default());
+    for p in &mut t.points {
+        let m = Mask::from_box(w, h, &f(p.frame));
+        p.bbox = m.bbox().unwrap();
+        p.mask = Some(m.to_coco());
+    }
+    t
+}
+
+/// A `w`×`h` video of `num_frames` frames at 10 fps.
+fn small_video(num_frames: u32, w: u32, h: u32) -> VideoRef {
+    VideoRef {
+        num_frames,
+        width: w,
+        height: h,
         fps: 10.0,
         sha256: None,
         path: None,
@@ -210,25 +241,69 @@ fn bad_parameters_and_sets_are_errors() {
     empty.tracks.clear();
     let e = cluster(&empty, &ClusterParams::default()).unwrap_err();
     assert!(format!("{e:#}").contains("no tracks"));
+    // A NaN or out-of-range fraction is named, never silently read as "always" or "never".
+    for (name, p) in [
+        (
+            "duplicate_share",
+            ClusterParams {
+                duplicate_share: f64::NAN,
+                ..Default::default()
+            },
+        ),
+        (
+            "max_hand_follow",
+            ClusterParams {
+                max_hand_follow: 1.5,
+                ..Default::default()
+            },
+        ),
+        (
+            "min_group_fraction",
+            ClusterParams {
+                min_group_fraction: -0.1,
+                ..Default::default()
+            },
+        ),
+    ] {
+        let e = cluster(&set, &p).unwrap_err();
+        assert!(format!("{e}").contains(name), "{name}: {e}");
+    }
+    let c = cluster(&set, &ClusterParams::default()).unwrap();
+    for (name, p) in [
+        (
+            "piece_gap",
+            AssembleParams {
+                piece_gap: 1.0,
+                ..Default::default()
+            },
+        ),
+        (
+            "min_piece_fraction",
+            AssembleParams {
+                min_piece_fraction: f64::NAN,
+                ..Default::default()
+            },
+        ),
+        (
+            "vote_fraction",
+            AssembleParams {
+                vote_fraction: 2.0,
+                ..Default::default()
+            },
+        ),
+    ] {
+        let e = assemble(&set, &c, &p).unwrap_err();
+        assert!(format!("{e}").contains(name), "{name}: {e}");
+    }
 }
 
 #[test]
 fn assembly_votes_masks_and_ignores_a_track_that_jumped() {
-    use showtell::primitives::Mask;
-    use showtell::sodc::assemble::{AssembleParams, assemble};
     let (w, h) = (320u32, 240u32);
     let a = |dx: f32| BBox::new(40.0 + dx, 40.0, 100.0 + dx, 100.0);
     let b = BBox::new(200.0, 120.0, 260.0, 200.0);
-    let with_mask = |id: u32, seed: u32, f: &dyn Fn(u32) -> BBox| {
-        let mut t = track(id, seed, 0..30, |_| BBox::default());
-        for p in &mut t.points {
-            let bb = f(p.frame);
-            let m = Mask::from_box(w, h, &bb);
-            p.bbox = m.bbox().unwrap();
-            p.mask = Some(m.to_coco());
-        }
-        t
-    };
+    let with_mask =
+        |id: u32, seed: u32, f: &dyn Fn(u32) -> BBox| masked_track(id, seed, 0..30, (w, h), f);
     let tracks = vec![
         with_mask(0, 2, &|_| a(0.0)),
         with_mask(1, 3, &|_| a(2.0)),
@@ -239,18 +314,7 @@ fn assembly_votes_masks_and_ignores_a_track_that_jumped() {
         with_mask(5, 11, &|_| b),
         with_mask(6, 12, &|_| b),
     ];
-    let mut set = TrackSet::new(
-        VideoRef {
-            num_frames: 30,
-            width: w,
-            height: h,
-            fps: 10.0,
-            sha256: None,
-            path: None,
-        },
-        "vote",
-        tracks,
-    );
+    let mut set = TrackSet::new(small_video(30, w, h), "vote", tracks);
     set.validate().unwrap();
     let c = cluster(&set, &ClusterParams::default()).unwrap();
     assert_eq!(c.objects.len(), 2);
@@ -318,37 +382,18 @@ fn overlap_similarity_groups_short_pieces_of_one_track_but_not_two_objects() {
 
 #[test]
 fn a_group_of_trackers_lost_early_joins_its_object_and_keeps_its_frames() {
-    use showtell::primitives::Mask;
-    use showtell::sodc::assemble::{AssembleParams, assemble};
     let (w, h) = (320u32, 240u32);
     let a = BBox::new(40.0, 40.0, 100.0, 100.0);
     let b = BBox::new(200.0, 120.0, 260.0, 200.0);
     let with_mask = |id: u32, seed: u32, frames: std::ops::Range<u32>, bb: BBox| {
-        let mut t = track(id, seed, frames, |_| bb);
-        for p in &mut t.points {
-            let m = Mask::from_box(w, h, &bb);
-            p.bbox = m.bbox().unwrap();
-            p.mask = Some(m.to_coco());
-        }
-        t
+        masked_track(id, seed, frames, (w, h), move |_| bb)
     };
     // Object A: three trackers over the whole video, and eight seeded late that only hold it
     // from frame 20 (Jaccard 10/30 to the others: a group of their own). Object B: three.
     let mut tracks: Vec<Track> = (0..3).map(|i| with_mask(i, 2 + i, 0..30, a)).collect();
     tracks.extend((3..11).map(|i| with_mask(i, 20 + i % 8, 20..30, a)));
     tracks.extend((11..14).map(|i| with_mask(i, 5 + i, 0..30, b)));
-    let set = TrackSet::new(
-        VideoRef {
-            num_frames: 30,
-            width: w,
-            height: h,
-            fps: 10.0,
-            sha256: None,
-            path: None,
-        },
-        "late group",
-        tracks,
-    );
+    let set = TrackSet::new(small_video(30, w, h), "late group", tracks);
     let apart = cluster(
         &set,
         &ClusterParams {

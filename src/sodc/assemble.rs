@@ -1,13 +1,13 @@
 //! SODC step 4: per frame and object, merge the group's masks by vote into one dataset item.
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, ensure};
 use image::{GrayImage, Luma};
 use imageproc::region_labelling::{Connectivity, connected_components};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::cluster::Clustering;
-use super::dbscan::NOISE;
+use super::dbscan::mode;
 use super::track::TrackSet;
 use crate::primitives::{BBox, CocoRle, Mask};
 
@@ -47,6 +47,29 @@ impl Default for AssembleParams {
     }
 }
 
+impl AssembleParams {
+    /// Every fraction within its range (NaN is out of every range), the field named.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [
+            ("vote_fraction", self.vote_fraction),
+            ("min_support", self.min_support),
+            ("exclusive_iou", self.exclusive_iou),
+            ("min_piece_fraction", self.min_piece_fraction),
+        ] {
+            ensure!(
+                (0.0..=1.0).contains(&v),
+                "assemble parameter {name} must be within [0, 1] (got {v})"
+            );
+        }
+        ensure!(
+            (0.0..1.0).contains(&self.piece_gap),
+            "assemble parameter piece_gap must be within [0, 1) of the frame's longer side (got {})",
+            self.piece_gap
+        );
+        Ok(())
+    }
+}
+
 /// One labelled object in one frame.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DatasetItem {
@@ -83,6 +106,7 @@ type FrameOutcome = (Vec<DatasetItem>, Vec<[u32; 4]>);
 
 /// Run step 4 over all frames (in parallel).
 pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Result<Assembly> {
+    params.validate()?;
     let (w, h) = (set.video.width, set.video.height);
     // unit index per track, object per unit.
     let mut unit_of_track = vec![u32::MAX; set.tracks.len()];
@@ -293,22 +317,6 @@ fn keep_main_pieces(m: &mut Mask, cell: u32, min_fraction: f64) {
     }
 }
 
-/// Most common non-noise label and its count; ties go to the smaller label.
-fn mode(labels: impl Iterator<Item = i32>) -> Option<(i32, usize)> {
-    let mut v: Vec<i32> = labels.filter(|l| *l != NOISE).collect();
-    v.sort_unstable();
-    let mut best: Option<(i32, usize)> = None;
-    let mut i = 0;
-    while i < v.len() {
-        let j = v[i..].iter().take_while(|x| **x == v[i]).count();
-        if best.is_none_or(|(_, n)| j > n) {
-            best = Some((v[i], j));
-        }
-        i += j;
-    }
-    best
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -347,12 +355,5 @@ mod tests {
         // With a stricter fraction only the larger half is left.
         keep_main_pieces(&mut m, 13, 0.9);
         assert_eq!(m.area(), 30 * 40);
-    }
-
-    #[test]
-    fn mode_prefers_count_then_smaller_label() {
-        assert_eq!(mode([3, 1, 3, -1, -1, -1, 1].into_iter()), Some((1, 2)));
-        assert_eq!(mode([2, 2, 5].into_iter()), Some((2, 2)));
-        assert_eq!(mode([-1, -1].into_iter()), None);
     }
 }

@@ -117,6 +117,37 @@ impl Default for ClusterParams {
     }
 }
 
+impl ClusterParams {
+    /// Every parameter within its range (NaN is out of every range), the field named.
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            (0.0..=1.0).contains(&self.frame_eps) && (0.0..=1.0).contains(&self.track_eps),
+            "eps must be within [0, 1] (got frame_eps {}, track_eps {})",
+            self.frame_eps,
+            self.track_eps
+        );
+        ensure!(
+            self.track_min_samples >= 1,
+            "track_min_samples must be at least 1"
+        );
+        for (name, v) in [
+            ("min_group_fraction", self.min_group_fraction),
+            ("max_hand_follow", self.max_hand_follow),
+        ] {
+            ensure!(
+                (0.0..=1.0).contains(&v),
+                "cluster parameter {name} must be within [0, 1] (got {v})"
+            );
+        }
+        ensure!(
+            self.duplicate_share >= 0.0,
+            "cluster parameter duplicate_share must be at least 0 (above 1 never merges; got {})",
+            self.duplicate_share
+        );
+        Ok(())
+    }
+}
+
 /// Why a cluster track did not become part of an object.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "reason")]
@@ -203,16 +234,7 @@ impl Clustering {
 
 /// Run steps 3a–3c.
 pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
-    ensure!(
-        (0.0..=1.0).contains(&params.frame_eps) && (0.0..=1.0).contains(&params.track_eps),
-        "eps must be within [0, 1] (got frame_eps {}, track_eps {})",
-        params.frame_eps,
-        params.track_eps
-    );
-    ensure!(
-        params.track_min_samples >= 1,
-        "track_min_samples must be at least 1"
-    );
+    params.validate()?;
     let t_start = std::time::Instant::now();
     set.validate()?;
     let mut timings = StageTimings {
@@ -452,6 +474,17 @@ fn merge_duplicates(
         .collect()
 }
 
+/// Per track of `set`: whether it belongs to group `g` (a list of units).
+fn group_tracks(set: &TrackSet, units: &[Unit], g: &[u32]) -> Vec<bool> {
+    let mut in_group = vec![false; set.tracks.len()];
+    for &u in g {
+        for &t in &units[u as usize].tracks {
+            in_group[t as usize] = true;
+        }
+    }
+    in_group
+}
+
 /// Per frame, the most common non-noise step-3a label among group `g`'s boxes (ties: the
 /// smaller label), or `None` where it has no such box.
 fn group_modes(
@@ -460,31 +493,12 @@ fn group_modes(
     g: &[u32],
     frame_labels: &[Vec<(u32, i32)>],
 ) -> Vec<Option<i32>> {
-    let mut in_group = vec![false; set.tracks.len()];
-    for &u in g {
-        for &t in &units[u as usize].tracks {
-            in_group[t as usize] = true;
-        }
-    }
+    let in_group = group_tracks(set, units, g);
     frame_labels
         .iter()
         .map(|fl| {
-            let mut labels: Vec<i32> = fl
-                .iter()
-                .filter(|(t, l)| in_group[*t as usize] && *l != NOISE)
-                .map(|(_, l)| *l)
-                .collect();
-            labels.sort_unstable();
-            let mut best: Option<(i32, usize)> = None;
-            let mut i = 0;
-            while i < labels.len() {
-                let n = labels[i..].iter().take_while(|l| **l == labels[i]).count();
-                if best.is_none_or(|(_, bn)| n > bn) {
-                    best = Some((labels[i], n));
-                }
-                i += n;
-            }
-            best.map(|(l, _)| l)
+            let mine = fl.iter().filter(|(t, _)| in_group[*t as usize]);
+            dbscan::mode(mine.map(|(_, l)| *l)).map(|(l, _)| l)
         })
         .collect()
 }
@@ -504,12 +518,7 @@ fn hand_follow_share(
     for h in &set.hands {
         hands[h.frame as usize].push(h.bbox);
     }
-    let mut in_group = vec![false; set.tracks.len()];
-    for &u in g {
-        for &t in &units[u as usize].tracks {
-            in_group[t as usize] = true;
-        }
-    }
+    let in_group = group_tracks(set, units, g);
     let (mut frames, mut following) = (0usize, 0usize);
     for (f, fl) in frame_labels.iter().enumerate() {
         let mine: Vec<(u32, i32)> = fl

@@ -128,9 +128,32 @@ pub fn num_clusters(labels: &[i32]) -> usize {
         .map_or(0, |m| (m + 1).max(0) as usize)
 }
 
+/// Most common non-noise label and its count; ties go to the smaller label.
+pub fn mode(labels: impl Iterator<Item = i32>) -> Option<(i32, usize)> {
+    let mut v: Vec<i32> = labels.filter(|l| *l != NOISE).collect();
+    v.sort_unstable();
+    let mut best: Option<(i32, usize)> = None;
+    let mut i = 0;
+    while i < v.len() {
+        let j = v[i..].iter().take_while(|x| **x == v[i]).count();
+        if best.is_none_or(|(_, n)| j > n) {
+            best = Some((v[i], j));
+        }
+        i += j;
+    }
+    best
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mode_prefers_count_then_smaller_label() {
+        assert_eq!(mode([3, 1, 3, -1, -1, -1, 1].into_iter()), Some((1, 2)));
+        assert_eq!(mode([2, 2, 5].into_iter()), Some((2, 2)));
+        assert_eq!(mode([-1, -1].into_iter()), None);
+    }
 
     #[derive(serde::Deserialize)]
     struct Case {

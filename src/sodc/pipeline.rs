@@ -97,6 +97,11 @@ pub fn run_pipeline(
     cfg: &PipelineConfig,
 ) -> Result<(Manifest, PipelineReport)> {
     let start = Instant::now();
+    // Checked before the minutes of seeding and tracking, not after.
+    cfg.cluster
+        .validate()
+        .context("the clustering parameters")?;
+    cfg.assemble.validate().context("the assembly parameters")?;
     let mut stages: Vec<(String, f64)> = Vec::new();
     let (fps, max_side) = match &cfg.seeds {
         // Oracle seeds live on the synthetic video's own frames.
