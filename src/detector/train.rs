@@ -72,6 +72,10 @@ impl Default for TrainOptions {
             // augmented copies cached, and a second pass over them still helps. Issue 6's
             // report: 20 beat 10 on all 3 seeds and 2 test sets (mean mAP@.5 0.701 → 0.767 on
             // the demo's 3 scenes, 0.584 → 0.680 on 10 others), at about 35 s more training.
+            // 30 is not better for the product: on the demo's scenes (seeds 0/1/2) it lifts the
+            // ground-truth-trained detector (0.814/0.756/0.731 → 0.826/0.794/0.748) but lowers
+            // the SODC-trained one on two seeds (0.764/0.698/0.688 → 0.701/0.674/0.755): longer
+            // training learns the SODC labels' misses as background.
             epochs: 20,
             batch_size: 10,
             lr: 3e-4,
