@@ -74,8 +74,8 @@ impl Default for TrainOptions {
             // the demo's 3 scenes, 0.584 → 0.680 on 10 others), at about 35 s more training.
             // 30 is not better for the product: on the demo's scenes (seeds 0/1/2) it lifts the
             // ground-truth-trained detector (0.814/0.756/0.731 → 0.826/0.794/0.748) but lowers
-            // the SODC-trained one on two seeds (0.764/0.698/0.688 → 0.701/0.674/0.755): longer
-            // training learns the SODC labels' misses as background.
+            // the SODC-trained one on two seeds (0.764/0.698/0.688 → 0.701/0.674/0.755), likely
+            // because longer training learns the SODC labels' misses as background.
             epochs: 20,
             batch_size: 10,
             lr: 3e-4,
