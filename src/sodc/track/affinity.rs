@@ -58,21 +58,36 @@ impl Affinity {
         let mut sim = vec![f32::NEG_INFINITY; n * k];
         let r = p.radius as isize;
         let win = 2 * p.radius + 1;
+        let t_rows = RowMajor::target(target);
+        let m_rows: Vec<RowMajor> = memory
+            .iter()
+            .map(|m| {
+                debug_assert!(m.gw == gw && m.gh == gh && m.dim == dim);
+                RowMajor::memory(m, p.radius)
+            })
+            .collect();
         src.par_chunks_mut(gw * k)
             .zip(sim.par_chunks_mut(gw * k))
             .enumerate()
             .for_each_init(
                 || vec![0f32; win * gw],
                 |acc, (y, (src_row, sim_row))| {
-                    for (slot, m) in memory.iter().enumerate() {
-                        debug_assert!(m.gw == gw && m.gh == gh && m.dim == dim);
+                    for (slot, m) in m_rows.iter().enumerate() {
                         for dy in -r..=r {
                             let yy = y as isize + dy;
                             if yy < 0 || yy >= gh as isize {
                                 continue;
                             }
                             let yy = yy as usize;
-                            correlate_rows(target, m, y, yy, r, acc);
+                            correlate_rows(
+                                t_rows.row(y),
+                                m.row(yy),
+                                t_rows.width,
+                                m.width,
+                                gw,
+                                win,
+                                acc,
+                            );
                             for (di, dx) in (-r..=r).enumerate() {
                                 let (x0, x1) = valid_range(gw, dx);
                                 let a = &acc[di * gw..(di + 1) * gw];
@@ -150,36 +165,169 @@ fn valid_range(w: usize, dx: isize) -> (usize, usize) {
     (x0, x1)
 }
 
-/// `acc[(dx + r) * w + x] = <target(y, x), memory(yy, x + dx)>` for every `dx` in `-r..=r`.
+/// Lanes of the correlation kernel's accumulators (one AVX register).
+const LANES: usize = 8;
+/// Window offsets computed together, sharing each load of the target (6 accumulators of
+/// [`LANES`] plus the operands fit the 16 vector registers of x86-64 and of AVX2).
+const GROUP: usize = 6;
+
+/// One frame's descriptors re-laid out for [`correlate_rows`]: per grid row, `dim` runs of
+/// `width` cells (row-major by grid row, then channel), zero-padded — so one grid row is one
+/// contiguous block and the kernel reads every offset of the window without bounds cases.
+struct RowMajor {
+    dim: usize,
+    width: usize,
+    data: Vec<f32>,
+}
+
+impl RowMajor {
+    /// Target frame: rows padded on the right to a whole number of [`LANES`].
+    fn target(f: &FrameFeatures) -> Self {
+        Self::padded(f, 0, f.gw.div_ceil(LANES) * LANES)
+    }
+
+    /// Memory frame: `radius` zero cells on the left, and on the right as many as the last lane
+    /// block reaches at the last (group-rounded) window offset.
+    fn memory(f: &FrameFeatures, radius: usize) -> Self {
+        let tw = f.gw.div_ceil(LANES) * LANES;
+        let offsets = (2 * radius + 1).div_ceil(GROUP) * GROUP;
+        Self::padded(f, radius, tw + offsets - 1)
+    }
+
+    fn padded(f: &FrameFeatures, left: usize, width: usize) -> Self {
+        let (gw, gh, dim) = (f.gw, f.gh, f.dim);
+        let mut data = vec![0f32; gh * dim * width];
+        for c in 0..dim {
+            let plane = f.plane(c);
+            for y in 0..gh {
+                let o = (y * dim + c) * width + left;
+                data[o..o + gw].copy_from_slice(&plane[y * gw..(y + 1) * gw]);
+            }
+        }
+        Self { dim, width, data }
+    }
+
+    fn row(&self, y: usize) -> &[f32] {
+        let len = self.dim * self.width;
+        &self.data[y * len..(y + 1) * len]
+    }
+}
+
+/// `acc[(dx + r) * w + x] = <target(y, x), memory(yy, x + dx)>` for every `dx` in `-r..=r`
+/// (`win = 2r + 1` offsets), from one [`RowMajor`] row of each frame.
 ///
-/// Channel-major planes make each channel's contribution a row-times-shifted-row product that
-/// the compiler vectorises; the accumulator (window × row) stays in L1. Compiled again for
-/// AVX2+FMA (picked at run time: the release build targets baseline x86-64, which has neither)
-/// — twice the lanes and one instruction per multiply-add, about half the affinity's time.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+/// The accumulators of a block of [`LANES`] cells × [`GROUP`] offsets stay in registers over all
+/// channels, so each multiply-add costs one load instead of a load and a store of an accumulator
+/// (the former kernel ran along whole rows and was bound by that traffic). Channels are summed in
+/// the same order, with a separate multiply and add, so the similarities are bit-identical to it.
 fn correlate_rows(
-    target: &FrameFeatures,
-    memory: &FrameFeatures,
-    y: usize,
-    yy: usize,
-    r: isize,
+    target: &[f32],
+    memory: &[f32],
+    t_width: usize,
+    m_width: usize,
+    w: usize,
+    win: usize,
     acc: &mut [f32],
 ) {
-    let w = target.gw;
-    acc.iter_mut().for_each(|v| *v = 0.0);
-    for c in 0..target.dim {
-        let t = &target.plane(c)[y * w..(y + 1) * w];
-        let m = &memory.plane(c)[yy * w..(yy + 1) * w];
-        for (di, dx) in (-r..=r).enumerate() {
-            let (x0, x1) = valid_range(w, dx);
-            if x0 >= x1 {
-                continue;
+    let dim = target.len() / t_width;
+    assert!(
+        t_width.is_multiple_of(LANES)
+            && w <= t_width
+            && target.len() == dim * t_width
+            && memory.len() == dim * m_width
+            && m_width + 1 >= t_width + win.div_ceil(GROUP) * GROUP
+            && acc.len() >= win * w,
+        "correlate_rows: inconsistent row layout"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: AVX is present, and the assertion above keeps every load in bounds (see
+        // `correlate_avx`).
+        unsafe { correlate_avx(target, memory, t_width, m_width, w, win, acc) };
+        return;
+    }
+    correlate_generic(target, memory, t_width, m_width, w, win, acc);
+}
+
+/// Portable form of [`correlate_rows`] (what aarch64 runs).
+///
+/// Left to itself, LLVM's SLP vectoriser turns the overlapping memory reads of an AVX build of
+/// this loop into one load and a chain of shuffles, about 4× slower than unaligned loads; hence
+/// the explicit x86-64 version.
+fn correlate_generic(
+    target: &[f32],
+    memory: &[f32],
+    t_width: usize,
+    m_width: usize,
+    w: usize,
+    win: usize,
+    acc: &mut [f32],
+) {
+    let dim = target.len() / t_width;
+    for xb in (0..t_width).step_by(LANES) {
+        for g in (0..win).step_by(GROUP) {
+            let mut sum = [[0f32; LANES]; GROUP];
+            for c in 0..dim {
+                let t = &target[c * t_width + xb..][..LANES];
+                let m = &memory[c * m_width + xb + g..][..LANES + GROUP - 1];
+                for (j, s) in sum.iter_mut().enumerate() {
+                    for ((s, t), m) in s.iter_mut().zip(t).zip(&m[j..j + LANES]) {
+                        *s += t * m;
+                    }
+                }
             }
-            let a = &mut acc[di * w + x0..di * w + x1];
-            let t = &t[x0..x1];
-            let m = &m[(x0 as isize + dx) as usize..(x1 as isize + dx) as usize];
-            for ((a, t), m) in a.iter_mut().zip(t).zip(m) {
-                *a += t * m;
+            let x1 = (xb + LANES).min(w);
+            for (j, s) in sum.iter().enumerate().take(win - g) {
+                let d = g + j;
+                acc[d * w + xb..d * w + x1].copy_from_slice(&s[..x1 - xb]);
+            }
+        }
+    }
+}
+
+/// [`correlate_generic`] with AVX unaligned loads: [`GROUP`] accumulators, one target load
+/// shared by the group.
+///
+/// # Safety
+/// AVX must be available, and the layout must satisfy the assertion in [`correlate_rows`]:
+/// the highest memory index read is `(dim − 1)·m_width + (t_width − LANES) + (groups·GROUP −
+/// GROUP) + (GROUP − 1) + (LANES − 1) = (dim − 1)·m_width + t_width + groups·GROUP − 2`, below
+/// `dim·m_width`; the highest target index is `dim·t_width − 1`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn correlate_avx(
+    target: &[f32],
+    memory: &[f32],
+    t_width: usize,
+    m_width: usize,
+    w: usize,
+    win: usize,
+    acc: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let dim = target.len() / t_width;
+    let mut lanes = [0f32; LANES];
+    for xb in (0..t_width).step_by(LANES) {
+        for g in (0..win).step_by(GROUP) {
+            let mut sum = [_mm256_setzero_ps(); GROUP];
+            // SAFETY: in bounds by the function's contract.
+            unsafe {
+                let tp = target.as_ptr().add(xb);
+                let mp = memory.as_ptr().add(xb + g);
+                for c in 0..dim {
+                    let t = _mm256_loadu_ps(tp.add(c * t_width));
+                    let m = mp.add(c * m_width);
+                    for (j, s) in sum.iter_mut().enumerate() {
+                        *s = _mm256_add_ps(*s, _mm256_mul_ps(t, _mm256_loadu_ps(m.add(j))));
+                    }
+                }
+            }
+            let x1 = (xb + LANES).min(w);
+            for (j, s) in sum.iter().enumerate().take(win - g) {
+                // SAFETY: `lanes` holds LANES f32.
+                unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *s) };
+                let d = g + j;
+                acc[d * w + xb..d * w + x1].copy_from_slice(&lanes[..x1 - xb]);
             }
         }
     }
@@ -296,6 +444,40 @@ mod tests {
                 }
                 let ws: f32 = aff.weight[i * 4..i * 4 + 4].iter().sum();
                 assert!((ws - 1.0).abs() < 1e-5);
+            }
+        }
+    }
+
+    /// Both correlation kernels give every window similarity, bit-identical to each other and
+    /// to a plain channel-order dot product, on a grid that is not a whole number of lane
+    /// blocks and a window of several offset groups.
+    #[test]
+    fn correlation_kernels_agree_with_dot_products() {
+        let (gw, gh, dim, radius) = (13, 4, 7, 8);
+        let a = random_features(gw, gh, dim, 11);
+        let b = random_features(gw, gh, dim, 12);
+        let (t, m) = (RowMajor::target(&a), RowMajor::memory(&b, radius));
+        let win = 2 * radius + 1;
+        let (y, yy) = (1, 2);
+        let mut fast = vec![f32::NAN; win * gw];
+        let mut generic = vec![f32::NAN; win * gw];
+        correlate_rows(t.row(y), m.row(yy), t.width, m.width, gw, win, &mut fast);
+        correlate_generic(t.row(y), m.row(yy), t.width, m.width, gw, win, &mut generic);
+        for (d, dx) in (-(radius as isize)..=radius as isize).enumerate() {
+            for x in 0..gw {
+                let xx = x as isize + dx;
+                let want = if (0..gw as isize).contains(&xx) {
+                    let (i, j) = (y * gw + x, yy * gw + xx as usize);
+                    let mut s = 0f32;
+                    for c in 0..dim {
+                        s += a.plane(c)[i] * b.plane(c)[j];
+                    }
+                    s
+                } else {
+                    0.0
+                };
+                assert_eq!(fast[d * gw + x].to_bits(), want.to_bits(), "dx {dx} x {x}");
+                assert_eq!(generic[d * gw + x].to_bits(), want.to_bits(), "dx {dx} x {x}");
             }
         }
     }
