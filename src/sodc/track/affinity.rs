@@ -477,7 +477,11 @@ mod tests {
                     0.0
                 };
                 assert_eq!(fast[d * gw + x].to_bits(), want.to_bits(), "dx {dx} x {x}");
-                assert_eq!(generic[d * gw + x].to_bits(), want.to_bits(), "dx {dx} x {x}");
+                assert_eq!(
+                    generic[d * gw + x].to_bits(),
+                    want.to_bits(),
+                    "dx {dx} x {x}"
+                );
             }
         }
     }
