@@ -75,7 +75,9 @@ impl Default for TrainOptions {
             // 30 is not better for the product: on the demo's scenes (seeds 0/1/2) it lifts the
             // ground-truth-trained detector (0.814/0.756/0.731 → 0.826/0.794/0.748) but lowers
             // the SODC-trained one on two seeds (0.764/0.698/0.688 → 0.701/0.674/0.755), likely
-            // because longer training learns the SODC labels' misses as background.
+            // because longer training learns the SODC labels' misses as background. Validating
+            // and saving an average of the weights (EMA, decay 0.99 per step) was tried too and
+            // scored lower at seeds 1/2 (0.756/0.731 → 0.749/0.712), so it was not kept.
             epochs: 20,
             batch_size: 10,
             lr: 3e-4,
