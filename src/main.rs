@@ -1,6 +1,12 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+/// mimalloc, not glibc's malloc: training's peak RSS with glibc varied from 1.27 to 1.58 GB
+/// between runs of the same work (per-thread arenas keep freed tensors' pages) and went over
+/// issue 6's 1.5 GB; with mimalloc it was 0.73 GB in both runs measured, with the same model.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// Learn to detect novel objects by watching one demonstration video, on the robot's CPU.
 #[derive(Parser)]
 #[command(name = "showtell", version, about)]
