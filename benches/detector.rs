@@ -27,6 +27,10 @@ use showtell::detector::targets::{TrainSample, batch_losses};
 use showtell::detector::{Dataset, TrainOptions, train::train};
 use showtell::primitives::BBox;
 
+/// The allocator the `showtell` binary runs with, so the peak RSS rows are the product's.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn ms(d: Duration) -> String {
     format!("{:9.1} ms", d.as_secs_f64() * 1e3)
 }
