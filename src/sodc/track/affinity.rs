@@ -183,15 +183,18 @@ struct RowMajor {
 impl RowMajor {
     /// Target frame: rows padded on the right to a whole number of [`LANES`].
     fn target(f: &FrameFeatures) -> Self {
-        Self::padded(f, 0, f.gw.div_ceil(LANES) * LANES)
+        Self::padded(f, 0, Self::target_width(f.gw))
+    }
+
+    fn target_width(gw: usize) -> usize {
+        gw.div_ceil(LANES) * LANES
     }
 
     /// Memory frame: `radius` zero cells on the left, and on the right as many as the last lane
     /// block reaches at the last (group-rounded) window offset.
     fn memory(f: &FrameFeatures, radius: usize) -> Self {
-        let tw = f.gw.div_ceil(LANES) * LANES;
         let offsets = (2 * radius + 1).div_ceil(GROUP) * GROUP;
-        Self::padded(f, radius, tw + offsets - 1)
+        Self::padded(f, radius, Self::target_width(f.gw) + offsets - 1)
     }
 
     fn padded(f: &FrameFeatures, left: usize, width: usize) -> Self {
@@ -242,18 +245,16 @@ fn correlate_rows(
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx") {
         // SAFETY: AVX is present, and the assertion above keeps every load in bounds (see
-        // `correlate_avx`).
-        unsafe { correlate_avx(target, memory, t_width, m_width, w, win, acc) };
+        // `block_avx`).
+        for_each_block(t_width, w, win, acc, |xb, g| unsafe {
+            block_avx(target, memory, t_width, m_width, xb, g)
+        });
         return;
     }
     correlate_generic(target, memory, t_width, m_width, w, win, acc);
 }
 
 /// Portable form of [`correlate_rows`] (what aarch64 runs).
-///
-/// Left to itself, LLVM's SLP vectoriser turns the overlapping memory reads of an AVX build of
-/// this loop into one load and a chain of shuffles, about 4× slower than unaligned loads; hence
-/// the explicit x86-64 version.
 fn correlate_generic(
     target: &[f32],
     memory: &[f32],
@@ -263,20 +264,27 @@ fn correlate_generic(
     win: usize,
     acc: &mut [f32],
 ) {
-    let dim = target.len() / t_width;
+    for_each_block(t_width, w, win, acc, |xb, g| {
+        block_generic(target, memory, t_width, m_width, xb, g)
+    });
+}
+
+/// Sums of one block: `[j][l]` is offset `g + j` at cell `xb + l`.
+type Block = [[f32; LANES]; GROUP];
+
+/// Every block of the row pair from `block(xb, g)`, written to `acc` (cells past `w` and
+/// offsets past `win` are dropped).
+fn for_each_block(
+    t_width: usize,
+    w: usize,
+    win: usize,
+    acc: &mut [f32],
+    mut block: impl FnMut(usize, usize) -> Block,
+) {
     for xb in (0..t_width).step_by(LANES) {
+        let x1 = (xb + LANES).min(w);
         for g in (0..win).step_by(GROUP) {
-            let mut sum = [[0f32; LANES]; GROUP];
-            for c in 0..dim {
-                let t = &target[c * t_width + xb..][..LANES];
-                let m = &memory[c * m_width + xb + g..][..LANES + GROUP - 1];
-                for (j, s) in sum.iter_mut().enumerate() {
-                    for ((s, t), m) in s.iter_mut().zip(t).zip(&m[j..j + LANES]) {
-                        *s += t * m;
-                    }
-                }
-            }
-            let x1 = (xb + LANES).min(w);
+            let sum = block(xb, g);
             for (j, s) in sum.iter().enumerate().take(win - g) {
                 let d = g + j;
                 acc[d * w + xb..d * w + x1].copy_from_slice(&s[..x1 - xb]);
@@ -285,8 +293,35 @@ fn correlate_generic(
     }
 }
 
-/// [`correlate_generic`] with AVX unaligned loads: [`GROUP`] accumulators, one target load
-/// shared by the group.
+/// One block in plain Rust.
+///
+/// Left to itself, LLVM's SLP vectoriser turns the overlapping memory reads of an AVX build of
+/// this loop into one load and a chain of shuffles, about 4× slower than unaligned loads; hence
+/// [`block_avx`].
+fn block_generic(
+    target: &[f32],
+    memory: &[f32],
+    t_width: usize,
+    m_width: usize,
+    xb: usize,
+    g: usize,
+) -> Block {
+    let dim = target.len() / t_width;
+    let mut sum = [[0f32; LANES]; GROUP];
+    for c in 0..dim {
+        let t = &target[c * t_width + xb..][..LANES];
+        let m = &memory[c * m_width + xb + g..][..LANES + GROUP - 1];
+        for (j, s) in sum.iter_mut().enumerate() {
+            for ((s, t), m) in s.iter_mut().zip(t).zip(&m[j..j + LANES]) {
+                *s += t * m;
+            }
+        }
+    }
+    sum
+}
+
+/// [`block_generic`] with AVX unaligned loads: [`GROUP`] accumulators, one target load shared
+/// by the group.
 ///
 /// # Safety
 /// AVX must be available, and the layout must satisfy the assertion in [`correlate_rows`]:
@@ -295,42 +330,34 @@ fn correlate_generic(
 /// `dim·m_width`; the highest target index is `dim·t_width − 1`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
-unsafe fn correlate_avx(
+unsafe fn block_avx(
     target: &[f32],
     memory: &[f32],
     t_width: usize,
     m_width: usize,
-    w: usize,
-    win: usize,
-    acc: &mut [f32],
-) {
+    xb: usize,
+    g: usize,
+) -> Block {
     use std::arch::x86_64::*;
     let dim = target.len() / t_width;
-    let mut lanes = [0f32; LANES];
-    for xb in (0..t_width).step_by(LANES) {
-        for g in (0..win).step_by(GROUP) {
-            let mut sum = [_mm256_setzero_ps(); GROUP];
-            // SAFETY: in bounds by the function's contract.
-            unsafe {
-                let tp = target.as_ptr().add(xb);
-                let mp = memory.as_ptr().add(xb + g);
-                for c in 0..dim {
-                    let t = _mm256_loadu_ps(tp.add(c * t_width));
-                    let m = mp.add(c * m_width);
-                    for (j, s) in sum.iter_mut().enumerate() {
-                        *s = _mm256_add_ps(*s, _mm256_mul_ps(t, _mm256_loadu_ps(m.add(j))));
-                    }
-                }
-            }
-            let x1 = (xb + LANES).min(w);
-            for (j, s) in sum.iter().enumerate().take(win - g) {
-                // SAFETY: `lanes` holds LANES f32.
-                unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *s) };
-                let d = g + j;
-                acc[d * w + xb..d * w + x1].copy_from_slice(&lanes[..x1 - xb]);
+    let mut sum = [_mm256_setzero_ps(); GROUP];
+    let mut out = [[0f32; LANES]; GROUP];
+    // SAFETY: in bounds by the function's contract; each `out[j]` holds LANES f32.
+    unsafe {
+        let tp = target.as_ptr().add(xb);
+        let mp = memory.as_ptr().add(xb + g);
+        for c in 0..dim {
+            let t = _mm256_loadu_ps(tp.add(c * t_width));
+            let m = mp.add(c * m_width);
+            for (j, s) in sum.iter_mut().enumerate() {
+                *s = _mm256_add_ps(*s, _mm256_mul_ps(t, _mm256_loadu_ps(m.add(j))));
             }
         }
+        for (o, s) in out.iter_mut().zip(&sum) {
+            _mm256_storeu_ps(o.as_mut_ptr(), *s);
+        }
     }
+    out
 }
 
 /// Insert `(s, id)` into a row kept sorted by descending `s` (its last entry drops out).
