@@ -155,7 +155,7 @@ fn main() -> anyhow::Result<()> {
     println!(
         "detector bench: {threads} threads, backbone {}",
         if real.is_some() {
-            "EfficientNet-Lite0 (tract)"
+            "EfficientNet-Lite0 (c3/c4 native, c5 tract)"
         } else {
             "stand-in"
         }
@@ -207,12 +207,33 @@ fn main() -> anyhow::Result<()> {
             totals.push(t0.elapsed());
         }
     }
+    // The same cut run by tract, the runner the native path replaced, on the same frames.
+    let tract_c4 = match &real {
+        Some(b) => {
+            let mut v = Vec::new();
+            for r in 0..13 {
+                let t0 = Instant::now();
+                b.runner().features_c4_tract(&frames[r % frames.len()])?;
+                if r >= 3 {
+                    v.push(t0.elapsed());
+                }
+            }
+            Some(median(v))
+        }
+        None => None,
+    };
     println!("\ninference, 640×480, median of {}:", rows.len());
     let col = |f: fn(&StageTimes) -> Duration| median(rows.iter().map(f).collect());
     if real.is_some() {
         println!(
             "  backbone (EfficientNet-Lite0) {}",
             ms(col(|t| t.backbone))
+        );
+    }
+    if let Some(t) = tract_c4 {
+        println!(
+            "    same cut run by tract       {}   (peer runner, not used)",
+            ms(t)
         );
     }
     println!("  neck + RPN head               {}", ms(col(|t| t.rpn)));

@@ -59,3 +59,56 @@ fn features_have_strides_8_16_32_for_any_size() {
     assert_eq!(g.padded_size, (640, 448));
     assert_eq!((g.c5.height, g.c5.width), (14, 20));
 }
+
+/// The native c3/c4 runner against tract on real photos, at sizes that are and are not
+/// multiples of 32 (zero padding, SAME padding at odd borders), and against `features` (the
+/// c3/c4/c5 plan) as a third path.
+#[test]
+fn native_c4_matches_tract() {
+    let net = backbone();
+    for (name, size) in [
+        ("coffee.png", None),
+        ("chelsea.png", None),
+        ("motorcycle_left.png", Some((640, 480))),
+        ("motorcycle_left.png", Some((200, 97))),
+    ] {
+        let mut img = photo(name);
+        if let Some((w, h)) = size {
+            img = image::imageops::resize(&img, w, h, image::imageops::FilterType::Triangle);
+        }
+        let native = net.features_c4(&img).unwrap();
+        let tract = net.features_c4_tract(&img).unwrap();
+        assert_eq!(native.padded_size, tract.padded_size);
+        for (what, a, b) in [("c3", &native.c3, &tract.c3), ("c4", &native.c4, &tract.c4)] {
+            assert_eq!(
+                (a.channels, a.height, a.width),
+                (b.channels, b.height, b.width),
+                "{name} {what}"
+            );
+            let scale = b.data.iter().fold(0f32, |m, v| m.max(v.abs()));
+            let worst = a
+                .data
+                .iter()
+                .zip(&b.data)
+                .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+            println!(
+                "{name} {}x{} {what}: max |native - tract| {worst:.2e} (max |value| {scale:.2})",
+                img.width(),
+                img.height()
+            );
+            assert!(scale > 1.0, "{name} {what}: activations all near zero");
+            assert!(
+                worst <= 1e-4 * scale,
+                "{name} {what}: native and tract differ by {worst} (scale {scale})"
+            );
+        }
+    }
+    // A corrupted file is refused with its name, not run.
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("effnet.onnx");
+    std::fs::write(&bad, b"not a model").unwrap();
+    let err = showtell::models::effnet_native::NativeC4::from_file(&bad)
+        .err()
+        .expect("garbage accepted");
+    assert!(format!("{err:#}").contains("effnet.onnx"), "{err:#}");
+}

@@ -107,7 +107,7 @@ pub fn padded_size(w: u32, h: u32) -> (u32, u32) {
     (w.div_ceil(s) * s, h.div_ceil(s) * s)
 }
 
-/// EfficientNet-Lite0 through [`models::Backbone`] (one tract plan per input size and cut).
+/// EfficientNet-Lite0 through [`models::Backbone`]: c3/c4 natively, c5 by tract.
 pub struct EffNetBackbone {
     inner: models::Backbone,
     info: BackboneInfo,
@@ -148,9 +148,15 @@ impl EffNetBackbone {
         Self::from_file(&Self::locate(explicit)?)
     }
 
-    /// Use `n` threads for tract's matrix products (process-wide setting).
+    /// Use `n` threads for tract's matrix products (process-wide setting). The native c3/c4
+    /// path the default head runs on uses rayon's pool instead.
     pub fn set_threads(n: usize) {
         models::runtime::set_threads(n);
+    }
+
+    /// The model runner underneath (for benchmarks that time tract against the native path).
+    pub fn runner(&self) -> &models::Backbone {
+        &self.inner
     }
 }
 

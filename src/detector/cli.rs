@@ -131,6 +131,12 @@ fn threads(n: Option<usize>) -> usize {
 
 fn load_backbone(path: Option<&Path>, threads: usize) -> Result<Arc<EffNetBackbone>> {
     EffNetBackbone::set_threads(threads);
+    // The native c3/c4 path runs on rayon's global pool; `build_global` fails only when the
+    // pool already exists (then its size stands).
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()
+        .ok();
     Ok(Arc::new(EffNetBackbone::load(path)?))
 }
 

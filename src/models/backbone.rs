@@ -6,11 +6,12 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Mutex, OnceLock};
 
 use anyhow::{Context, Result, ensure};
 use image::RgbImage;
 
+use super::effnet_native::{self, NativeC4};
 use super::runtime::{self, Plan};
 use super::{ModelId, ModelPaths, imgops};
 
@@ -66,6 +67,8 @@ enum Cut {
 pub struct Backbone {
     path: PathBuf,
     plans: Mutex<HashMap<(usize, usize, Cut), Plan>>,
+    /// The c3/c4 cut run natively (built on first use; any input size).
+    native: OnceLock<NativeC4>,
 }
 
 impl Backbone {
@@ -82,6 +85,7 @@ impl Backbone {
         Ok(Self {
             path: path.to_path_buf(),
             plans: Mutex::new(HashMap::new()),
+            native: OnceLock::new(),
         })
     }
 
@@ -106,32 +110,39 @@ impl Backbone {
         Ok(p)
     }
 
-    /// c3 and c4 only, from a plan cut at c4: the stride-32 stages and the 1280-channel head
-    /// conv (about 37 % of the multiply-adds at 640×480) are never run. For heads that do not
-    /// read c5.
+    /// c3 and c4 only: the stride-32 stages and the 1280-channel head conv (about 37 % of the
+    /// multiply-adds at 640×480) are never run. For heads that do not read c5. Runs the native
+    /// channels-last path (`effnet_native`; `cargo bench --bench backbone`: 1.2–1.4× faster
+    /// than tract on 2 cores, outputs within 1e-5 of the largest activation); rayon's pool
+    /// sets its threads.
     pub fn features_c4(&self, img: &RgbImage) -> Result<FeaturesC4> {
-        let (w, h) = (img.width() as usize, img.height() as usize);
-        ensure!(w > 0 && h > 0, "empty image");
-        let pw = w.div_ceil(STRIDE) * STRIDE;
-        let ph = h.div_ceil(STRIDE) * STRIDE;
+        let (w, h, pw, ph) = padded(img)?;
+        let native = match self.native.get() {
+            Some(n) => n,
+            None => {
+                let n = NativeC4::from_file(&self.path)?;
+                self.native.get_or_init(|| n)
+            }
+        };
+        let (c3, c4) = native.run(effnet_native::image_hwc(img, pw, ph))?;
+        let map = |m: effnet_native::Hwc| FeatureMap {
+            channels: m.c,
+            height: m.h,
+            width: m.w,
+            data: m.to_chw(),
+        };
+        check_c4(map(c3), map(c4), w, h, pw, ph)
+    }
+
+    /// [`Self::features_c4`] computed by tract: the reference the native path is tested and
+    /// benchmarked against. tract's threads follow [`runtime::set_threads`].
+    pub fn features_c4_tract(&self, img: &RgbImage) -> Result<FeaturesC4> {
+        let (w, h, pw, ph) = padded(img)?;
         let input = imgops::nchw_padded(img, pw, ph, |_, v| normalise(v));
         let plan = self.plan(ph, pw, Cut::C3C4)?;
         let outs = runtime::run(&plan, vec![input])?;
         ensure!(outs.len() == 2, "backbone returned {} outputs", outs.len());
-        let c3 = to_map(&outs[0])?;
-        let c4 = to_map(&outs[1])?;
-        ensure!(
-            c3.channels == 40 && c4.channels == 112,
-            "unexpected channel counts {} {}",
-            c3.channels,
-            c4.channels
-        );
-        Ok(FeaturesC4 {
-            c3,
-            c4,
-            image_size: (w as u32, h as u32),
-            padded_size: (pw as u32, ph as u32),
-        })
+        check_c4(to_map(&outs[0])?, to_map(&outs[1])?, w, h, pw, ph)
     }
 
     /// Feature maps of `img`, zero-padded (in normalised space) right/bottom to multiples of 32.
@@ -181,6 +192,48 @@ impl Backbone {
         ensure!(logits.len() == 1000, "{} logits", logits.len());
         Ok(logits.to_vec())
     }
+}
+
+/// Image size and its padding to multiples of [`STRIDE`].
+fn padded(img: &RgbImage) -> Result<(usize, usize, usize, usize)> {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    ensure!(w > 0 && h > 0, "empty image");
+    Ok((
+        w,
+        h,
+        w.div_ceil(STRIDE) * STRIDE,
+        h.div_ceil(STRIDE) * STRIDE,
+    ))
+}
+
+fn check_c4(
+    c3: FeatureMap,
+    c4: FeatureMap,
+    w: usize,
+    h: usize,
+    pw: usize,
+    ph: usize,
+) -> Result<FeaturesC4> {
+    ensure!(
+        c3.channels == 40 && c4.channels == 112,
+        "unexpected channel counts {} {}",
+        c3.channels,
+        c4.channels
+    );
+    ensure!(
+        (c3.height, c3.width, c4.height, c4.width) == (ph / 8, pw / 8, ph / 16, pw / 16),
+        "c3 {}×{} and c4 {}×{} for a {pw}×{ph} input",
+        c3.width,
+        c3.height,
+        c4.width,
+        c4.height
+    );
+    Ok(FeaturesC4 {
+        c3,
+        c4,
+        image_size: (w as u32, h as u32),
+        padded_size: (pw as u32, ph as u32),
+    })
 }
 
 /// EfficientNet-Lite's input normalisation.

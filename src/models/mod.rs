@@ -1,5 +1,6 @@
 //! Pretrained models: pinned assets, the local cache, and each model family with its own pre- and
-//! post-processing, all run by tract.
+//! post-processing, run by tract; the backbone's c3/c4 cut, the hot path of tracking and
+//! detection, runs natively (`effnet_native`), checked against tract.
 //!
 //! Call [`ensure`] with the models a stage needs; on a fresh machine it fetches and converts them
 //! (minutes, once), later it only checks that they are present.
@@ -7,6 +8,7 @@
 pub mod backbone;
 pub mod cli;
 pub mod effnet_export;
+pub mod effnet_native;
 pub mod fetch;
 pub mod hand_landmarks;
 pub mod imgops;

@@ -13,8 +13,7 @@ use anyhow::{Context, Result, bail, ensure};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
-use crate::models::runtime::{self, Plan};
-use crate::models::{ModelId, ModelPaths, imgops};
+use crate::models::{Backbone, ModelId, ModelPaths, imgops};
 
 /// Cell size of the descriptor grid in analysis pixels (c3's stride).
 pub const CELL: usize = 8;
@@ -53,7 +52,12 @@ impl FeatureConfig {
 
     /// Stable text of everything that changes the descriptors (part of the cache key).
     pub fn key(&self) -> String {
-        format!("c4w={:.4};max_side={:?}", self.c4_weight, self.max_side)
+        // `native`: computed by `models::effnet_native`, whose sums differ from tract's in the
+        // last bits, so descriptors cached from the tract runner are not mixed in.
+        format!(
+            "c4w={:.4};max_side={:?};native",
+            self.c4_weight, self.max_side
+        )
     }
 
     /// The size frames are analysed at.
@@ -184,11 +188,10 @@ impl FrameFeatures {
 /// Runs the backbone cut at c3/c4 (the stride-32 stages and the 1280-channel head are never
 /// computed: they are a quarter of the network's cost and too coarse for masks).
 pub struct FeatureExtractor {
-    model: PathBuf,
     /// SHA-256 of the ONNX file (cache key).
     pub model_sha256: String,
     pub config: FeatureConfig,
-    plans: Mutex<HashMap<(usize, usize), Plan>>,
+    backbone: Backbone,
 }
 
 impl FeatureExtractor {
@@ -210,27 +213,10 @@ impl FeatureExtractor {
         let model_sha256 = crate::util::sha256_file(model)
             .with_context(|| format!("{} (run `showtell models fetch`)", model.display()))?;
         Ok(Self {
-            model: model.to_path_buf(),
             model_sha256,
             config,
-            plans: Mutex::new(HashMap::new()),
+            backbone: Backbone::from_file(model)?,
         })
-    }
-
-    fn plan(&self, h: usize, w: usize) -> Result<Plan> {
-        let mut plans = self
-            .plans
-            .lock()
-            .map_err(|_| anyhow::anyhow!("feature plan cache poisoned"))?;
-        if let Some(p) = plans.get(&(h, w)) {
-            return Ok(p.clone());
-        }
-        let p = runtime::load_onnx(&self.model, &[&[1, 3, h, w]], Some(&["c3", "c4"]))?;
-        if plans.len() >= 4 {
-            plans.clear();
-        }
-        plans.insert((h, w), p.clone());
-        Ok(p)
     }
 
     /// Descriptors of `img` (resized to the analysis size first).
@@ -246,20 +232,16 @@ impl FeatureExtractor {
         };
         let (w, h) = (aw as usize, ah as usize);
         let (pw, ph) = (w.div_ceil(PAD) * PAD, h.div_ceil(PAD) * PAD);
-        // EfficientNet-Lite's normalisation, as `models::backbone`; padding is zero after it.
-        let input = imgops::nchw_padded(img, pw, ph, |_, v| (v as f32 - 127.0) / 128.0);
-        let outs = runtime::run(&self.plan(ph, pw)?, vec![input])?;
-        ensure!(outs.len() == 2, "backbone returned {} outputs", outs.len());
+        let f = self.backbone.features_c4(img)?;
         let (gw, gh) = (pw / CELL, ph / CELL);
-        let c3 = runtime::floats(&outs[0])?;
-        let c4 = runtime::floats(&outs[1])?;
         ensure!(
-            outs[0].shape() == [1, C3_DIM, gh, gw]
-                && outs[1].shape() == [1, C4_DIM, gh / 2, gw / 2],
+            (f.c3.channels, f.c3.height, f.c3.width) == (C3_DIM, gh, gw)
+                && (f.c4.channels, f.c4.height, f.c4.width) == (C4_DIM, gh / 2, gw / 2),
             "backbone maps of shapes {:?} and {:?}",
-            outs[0].shape(),
-            outs[1].shape()
+            (f.c3.channels, f.c3.height, f.c3.width),
+            (f.c4.channels, f.c4.height, f.c4.width)
         );
+        let (c3, c4) = (&f.c3.data, &f.c4.data);
         let wt = self.config.c4_weight;
         let n = gw * gh;
         let mut data = Vec::with_capacity(self.config.dim() * n);

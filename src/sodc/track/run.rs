@@ -80,10 +80,10 @@ impl Timings {
 /// Phase 1: descriptors of every frame into `store` (frames already there are not recomputed).
 /// `frames` yields `(frame number, image)` in order.
 ///
-/// Frames go through the backbone as many at a time as the rayon pool has threads, each on one
-/// thread: EfficientNet's depthwise convolutions and small late layers do not split across
-/// tract's matmul threads, so whole frames in parallel keep both cores busy (measured: 87 →
-/// ~60 ms per 640-wide frame on 2 cores).
+/// Frames go through the backbone as many at a time as the rayon pool has threads (measured
+/// with tract, whose depthwise convolutions did not split across threads: 87 → ~60 ms per
+/// 640-wide frame on 2 cores). The native runner (`models::effnet_native`) splits its layers
+/// over the same pool, so a short last batch still uses every core.
 pub fn compute_features(
     frames: impl Iterator<Item = Result<(u32, RgbImage)>>,
     extractor: &FeatureExtractor,

@@ -1,0 +1,1053 @@
+//! EfficientNet-Lite0 up to c3/c4, run natively in channels-last layout.
+//!
+//! tract runs the same graph correctly, but two of its parts dominate at 640×480 on 2 cores:
+//! depthwise convolutions (22 of 78 ms, about 8 GMAC/s) and the ReLU6 after them, which tract
+//! leaves as separate Max and Min passes (6 ms). Here a depthwise convolution is one pass over
+//! channel-contiguous rows with bias and ReLU6 in the same loop, and each 1×1 convolution is a
+//! row-blocked `gemm` whose bias/ReLU6 epilogue runs on the block while it is still in cache.
+//! The graph is read from the ONNX file itself (the one `effnet_export` writes), so the two
+//! paths cannot drift apart; tract stays the reference (see the tests) and runs everything
+//! else (c5, logits).
+
+use std::collections::{HashMap, HashSet};
+use std::path::Path;
+use std::sync::Mutex;
+
+use anyhow::{Context, Result, bail, ensure};
+use image::RgbImage;
+use prost::Message;
+use rayon::prelude::*;
+use tract_onnx::pb;
+
+/// A channels-last activation: `data[(y * w + x) * c + ch]`.
+#[derive(Debug, Clone)]
+pub struct Hwc {
+    pub h: usize,
+    pub w: usize,
+    pub c: usize,
+    pub data: Vec<f32>,
+}
+
+impl Hwc {
+    /// The same values channel-major (`[c][y][x]`), the layout the heads read.
+    pub fn to_chw(&self) -> Vec<f32> {
+        let plane = self.h * self.w;
+        let mut out = vec![0f32; self.c * plane];
+        for (p, px) in self.data.chunks_exact(self.c).enumerate() {
+            for (ch, &v) in px.iter().enumerate() {
+                out[ch * plane + p] = v;
+            }
+        }
+        out
+    }
+}
+
+/// Output activation fused into a layer.
+#[derive(Debug, Clone, Copy)]
+struct Clamp {
+    lo: f32,
+    hi: f32,
+}
+
+#[derive(Debug)]
+enum Op {
+    /// Group-1 convolution as (im2col when k > 1 or stride > 1) × weights. `w` is `[k·k·cin][cout]`
+    /// in im2col order `(ky, kx, ci)`.
+    Dense {
+        k: usize,
+        stride: usize,
+        cin: usize,
+        cout: usize,
+        w: Vec<f32>,
+        b: Vec<f32>,
+        pads: Pads,
+    },
+    /// One filter per channel; `w` is `[ky][kx][c]`.
+    Depthwise {
+        k: usize,
+        stride: usize,
+        c: usize,
+        w: Vec<f32>,
+        b: Vec<f32>,
+        pads: Pads,
+    },
+    Add,
+    Clip(Clamp),
+}
+
+/// Padding rule of a convolution: TF "SAME" (extra row/column at the end) or explicit.
+#[derive(Debug, Clone, Copy)]
+enum Pads {
+    SameUpper,
+    /// `[top, left, bottom, right]`, ONNX's `pads` order.
+    Explicit([usize; 4]),
+}
+
+impl Pads {
+    /// Output size along `axis` (0: rows, 1: columns) and the padding before it.
+    fn resolve(self, axis: usize, size: usize, k: usize, stride: usize) -> Result<(usize, usize)> {
+        match self {
+            Pads::SameUpper => {
+                let out = size.div_ceil(stride);
+                let total = ((out - 1) * stride + k).saturating_sub(size);
+                Ok((out, total / 2))
+            }
+            Pads::Explicit(p) => {
+                let span = size + p[axis] + p[axis + 2];
+                ensure!(
+                    span >= k,
+                    "{size} pixels (padded {span}) under a {k}-wide kernel"
+                );
+                Ok(((span - k) / stride + 1, p[axis]))
+            }
+        }
+    }
+}
+
+#[derive(Debug)]
+struct Layer {
+    name: String,
+    op: Op,
+    inputs: Vec<usize>,
+    output: usize,
+    clamp: Option<Clamp>,
+}
+
+/// The c3/c4 part of the backbone graph, ready to run.
+pub struct NativeC4 {
+    layers: Vec<Layer>,
+    /// Slot of the image and of the two outputs.
+    input: usize,
+    c3: usize,
+    c4: usize,
+    slots: usize,
+    /// After which layer each slot is last read (freed then).
+    last_use: Vec<usize>,
+    /// Freed activation buffers, reused by later layers and calls (page faults on fresh
+    /// 30 MB buffers cost several ms per frame).
+    pool: Mutex<Vec<Vec<f32>>>,
+}
+
+impl NativeC4 {
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        Self::from_onnx(&bytes).with_context(|| format!("{}: native c3/c4 plan", path.display()))
+    }
+
+    pub fn from_onnx(bytes: &[u8]) -> Result<Self> {
+        let model = pb::ModelProto::decode(bytes).context("not an ONNX model")?;
+        let graph = model.graph.context("ONNX model has no graph")?;
+        let inits: HashMap<&str, &pb::TensorProto> = graph
+            .initializer
+            .iter()
+            .map(|t| (t.name.as_str(), t))
+            .collect();
+        let input_name = graph
+            .input
+            .iter()
+            .map(|i| i.name.as_str())
+            .find(|n| !inits.contains_key(n))
+            .context("graph has no image input")?;
+        // Nodes needed for c3 and c4 (walked back from them).
+        let producer: HashMap<&str, usize> = graph
+            .node
+            .iter()
+            .enumerate()
+            .flat_map(|(i, n)| n.output.iter().map(move |o| (o.as_str(), i)))
+            .collect();
+        let mut needed = HashSet::new();
+        let mut stack: Vec<&str> = vec!["c3", "c4"];
+        while let Some(t) = stack.pop() {
+            if t == input_name || inits.contains_key(t) {
+                continue;
+            }
+            let &i = producer
+                .get(t)
+                .with_context(|| format!("no node produces `{t}`"))?;
+            if needed.insert(i) {
+                stack.extend(graph.node[i].input.iter().map(|s| s.as_str()));
+            }
+        }
+        let mut slot_of: HashMap<String, usize> = HashMap::new();
+        slot_of.insert(input_name.to_string(), 0);
+        let mut layers: Vec<Layer> = Vec::new();
+        for (i, node) in graph.node.iter().enumerate() {
+            if !needed.contains(&i) {
+                continue;
+            }
+            let name = format!("{} ({})", node.name, node.op_type);
+            let act_inputs: Vec<&str> = node
+                .input
+                .iter()
+                .map(|s| s.as_str())
+                .filter(|s| !inits.contains_key(s))
+                .collect();
+            let inputs = act_inputs
+                .iter()
+                .map(|s| {
+                    slot_of
+                        .get(*s)
+                        .copied()
+                        .with_context(|| format!("{name}: input `{s}` is not computed before it"))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let out = node
+                .output
+                .first()
+                .with_context(|| format!("{name}: no output"))?;
+            let slot = slot_of.len();
+            slot_of.insert(out.clone(), slot);
+            let op = match node.op_type.as_str() {
+                "Conv" => conv(node, &inits).with_context(|| name.clone())?,
+                "Add" => {
+                    ensure!(inputs.len() == 2, "{name}: {} inputs", inputs.len());
+                    Op::Add
+                }
+                "Clip" => {
+                    let scalar = |k: usize| -> Result<f32> {
+                        let n = node
+                            .input
+                            .get(k)
+                            .with_context(|| format!("{name}: no input {k}"))?;
+                        let t = inits
+                            .get(n.as_str())
+                            .with_context(|| format!("{name}: bound `{n}` is not a constant"))?;
+                        let v = floats(t)?;
+                        ensure!(v.len() == 1, "{name}: bound `{n}` has {} values", v.len());
+                        Ok(v[0])
+                    };
+                    Op::Clip(Clamp {
+                        lo: scalar(1)?,
+                        hi: scalar(2)?,
+                    })
+                }
+                other => bail!("{name}: op {other} is not supported by the native runner"),
+            };
+            ensure!(
+                inputs.len() == if matches!(op, Op::Add) { 2 } else { 1 },
+                "{name}: {} activation inputs",
+                inputs.len()
+            );
+            layers.push(Layer {
+                name,
+                op,
+                inputs,
+                output: slot,
+                clamp: None,
+            });
+        }
+        let slots = slot_of.len();
+        let c3 = *slot_of.get("c3").context("no c3")?;
+        let c4 = *slot_of.get("c4").context("no c4")?;
+        // Fuse a Clip into the convolution before it when nothing else reads the conv's output.
+        let mut readers = vec![0usize; slots];
+        for l in &layers {
+            for &i in &l.inputs {
+                readers[i] += 1;
+            }
+        }
+        let mut fused: Vec<Layer> = Vec::with_capacity(layers.len());
+        let mut alias: HashMap<usize, usize> = HashMap::new();
+        for mut l in layers {
+            for i in &mut l.inputs {
+                if let Some(&a) = alias.get(i) {
+                    *i = a;
+                }
+            }
+            if let (Op::Clip(c), Some(prev)) = (&l.op, fused.last_mut()) {
+                let conv_out = l.inputs[0];
+                if prev.output == conv_out
+                    && readers[conv_out] == 1
+                    && prev.clamp.is_none()
+                    && conv_out != c3
+                    && conv_out != c4
+                    && matches!(prev.op, Op::Dense { .. } | Op::Depthwise { .. })
+                {
+                    prev.clamp = Some(*c);
+                    alias.insert(l.output, conv_out);
+                    continue;
+                }
+            }
+            fused.push(l);
+        }
+        let c3 = alias.get(&c3).copied().unwrap_or(c3);
+        let c4 = alias.get(&c4).copied().unwrap_or(c4);
+        let mut last_use = vec![0usize; slots];
+        for (i, l) in fused.iter().enumerate() {
+            for &s in &l.inputs {
+                last_use[s] = i;
+            }
+        }
+        last_use[c3] = usize::MAX;
+        last_use[c4] = usize::MAX;
+        Ok(Self {
+            layers: fused,
+            input: 0,
+            c3,
+            c4,
+            slots,
+            last_use,
+            pool: Mutex::new(Vec::new()),
+        })
+    }
+
+    /// c3 and c4 of an image given as normalised, padded HWC values (3 channels).
+    pub fn run(&self, image: Hwc) -> Result<(Hwc, Hwc)> {
+        ensure!(image.c == 3, "image has {} channels, expected 3", image.c);
+        ensure!(
+            image.data.len() == image.h * image.w * 3,
+            "image buffer of {} values for {}×{}×3",
+            image.data.len(),
+            image.h,
+            image.w
+        );
+        let mut vals: Vec<Option<Hwc>> = (0..self.slots).map(|_| None).collect();
+        vals[self.input] = Some(image);
+        for (li, l) in self.layers.iter().enumerate() {
+            let get = |s: usize| -> Result<&Hwc> {
+                vals[s]
+                    .as_ref()
+                    .with_context(|| format!("{}: input freed or missing", l.name))
+            };
+            let out = match &l.op {
+                Op::Dense {
+                    k,
+                    stride,
+                    cin,
+                    cout,
+                    w,
+                    b,
+                    pads,
+                } => {
+                    let x = get(l.inputs[0])?;
+                    ensure!(
+                        x.c == *cin,
+                        "{}: {} channels in, expected {cin}",
+                        l.name,
+                        x.c
+                    );
+                    let (ho, top) = pads.resolve(0, x.h, *k, *stride).context(l.name.clone())?;
+                    let (wo, left) = pads.resolve(1, x.w, *k, *stride).context(l.name.clone())?;
+                    let mut out = self.buffer(ho, wo, *cout);
+                    dense(x, &mut out, *k, *stride, (top, left), w, b, l.clamp);
+                    out
+                }
+                Op::Depthwise {
+                    k,
+                    stride,
+                    c,
+                    w,
+                    b,
+                    pads,
+                } => {
+                    let x = get(l.inputs[0])?;
+                    ensure!(x.c == *c, "{}: {} channels in, expected {c}", l.name, x.c);
+                    let (ho, top) = pads.resolve(0, x.h, *k, *stride).context(l.name.clone())?;
+                    let (wo, left) = pads.resolve(1, x.w, *k, *stride).context(l.name.clone())?;
+                    let mut out = self.buffer(ho, wo, *c);
+                    depthwise(x, &mut out, *k, *stride, (top, left), w, b, l.clamp);
+                    out
+                }
+                Op::Add => {
+                    let (a, b) = (get(l.inputs[0])?, get(l.inputs[1])?);
+                    ensure!(
+                        (a.h, a.w, a.c) == (b.h, b.w, b.c),
+                        "{}: shapes {:?} and {:?}",
+                        l.name,
+                        (a.h, a.w, a.c),
+                        (b.h, b.w, b.c)
+                    );
+                    let mut out = self.buffer(a.h, a.w, a.c);
+                    out.data
+                        .par_chunks_mut(1 << 14)
+                        .zip(a.data.par_chunks(1 << 14))
+                        .zip(b.data.par_chunks(1 << 14))
+                        .for_each(|((o, a), b)| {
+                            for ((o, a), b) in o.iter_mut().zip(a).zip(b) {
+                                *o = a + b;
+                            }
+                        });
+                    out
+                }
+                Op::Clip(c) => {
+                    let x = get(l.inputs[0])?;
+                    let mut out = self.buffer(x.h, x.w, x.c);
+                    for (o, v) in out.data.iter_mut().zip(&x.data) {
+                        *o = v.clamp(c.lo, c.hi);
+                    }
+                    out
+                }
+            };
+            vals[l.output] = Some(out);
+            for &s in &l.inputs {
+                if self.last_use[s] == li
+                    && let Some(v) = vals[s].take()
+                {
+                    self.recycle(v.data);
+                }
+            }
+        }
+        let c3 = vals[self.c3].take().context("c3 was not computed")?;
+        let c4 = vals[self.c4].take().context("c4 was not computed")?;
+        for v in vals.into_iter().flatten() {
+            self.recycle(v.data);
+        }
+        Ok((c3, c4))
+    }
+
+    fn buffer(&self, h: usize, w: usize, c: usize) -> Hwc {
+        let n = h * w * c;
+        let mut data = self
+            .pool
+            .lock()
+            .ok()
+            .and_then(|mut p| {
+                // The smallest buffer that fits, so the big ones stay for the big layers.
+                let (i, _) = p
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, b)| b.capacity() >= n)
+                    .min_by_key(|(_, b)| b.capacity())?;
+                Some(p.swap_remove(i))
+            })
+            .unwrap_or_default();
+        // Every element is written by the layer, so a reused buffer keeps its old values until
+        // then (no fill pass); only growth within the old capacity is zero-filled.
+        if data.len() >= n {
+            data.truncate(n);
+        } else {
+            data.resize(n, 0.0);
+        }
+        Hwc { h, w, c, data }
+    }
+
+    fn recycle(&self, data: Vec<f32>) {
+        if let Ok(mut p) = self.pool.lock()
+            && p.len() < 32
+        {
+            p.push(data);
+        }
+    }
+}
+
+/// The normalised image `(v - 127) / 128`, zero-padded right/bottom to `pw`×`ph`.
+pub fn image_hwc(img: &RgbImage, pw: usize, ph: usize) -> Hwc {
+    let mut data = vec![0f32; pw * ph * 3];
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let raw = img.as_raw();
+    for y in 0..h.min(ph) {
+        let src = &raw[y * w * 3..(y * w + w.min(pw)) * 3];
+        let dst = &mut data[y * pw * 3..(y * pw + w.min(pw)) * 3];
+        for (d, &s) in dst.iter_mut().zip(src) {
+            *d = (s as f32 - 127.0) / 128.0;
+        }
+    }
+    Hwc {
+        h: ph,
+        w: pw,
+        c: 3,
+        data,
+    }
+}
+
+fn floats(t: &pb::TensorProto) -> Result<Vec<f32>> {
+    ensure!(
+        t.data_type == pb::tensor_proto::DataType::Float as i32,
+        "initializer `{}` is not f32",
+        t.name
+    );
+    if !t.raw_data.is_empty() {
+        ensure!(
+            t.raw_data.len().is_multiple_of(4),
+            "initializer `{}`: {} raw bytes",
+            t.name,
+            t.raw_data.len()
+        );
+        Ok(t.raw_data
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect())
+    } else {
+        Ok(t.float_data.clone())
+    }
+}
+
+fn attr<'a>(node: &'a pb::NodeProto, name: &str) -> Option<&'a pb::AttributeProto> {
+    node.attribute.iter().find(|a| a.name == name)
+}
+
+fn conv(node: &pb::NodeProto, inits: &HashMap<&str, &pb::TensorProto>) -> Result<Op> {
+    let wname = node.input.get(1).context("no weight input")?;
+    let wt = inits
+        .get(wname.as_str())
+        .with_context(|| format!("weight `{wname}` is not a constant"))?;
+    let w = floats(wt)?;
+    let dims: Vec<usize> = wt.dims.iter().map(|&d| d.max(0) as usize).collect();
+    ensure!(dims.len() == 4, "weight of rank {}", dims.len());
+    let (cout, cin_g, kh, kw) = (dims[0], dims[1], dims[2], dims[3]);
+    ensure!(
+        w.len() == cout * cin_g * kh * kw,
+        "weight has {} values for {dims:?}",
+        w.len()
+    );
+    ensure!(kh == kw, "non-square kernel {kh}×{kw}");
+    let b = match node.input.get(2) {
+        Some(n) if !n.is_empty() => {
+            let t = inits
+                .get(n.as_str())
+                .with_context(|| format!("bias `{n}` is not a constant"))?;
+            let b = floats(t)?;
+            ensure!(
+                b.len() == cout,
+                "bias has {} values for {cout} channels",
+                b.len()
+            );
+            b
+        }
+        _ => vec![0.0; cout],
+    };
+    let ints = |n: &str| attr(node, n).map(|a| a.ints.clone());
+    let strides = ints("strides").unwrap_or_else(|| vec![1, 1]);
+    ensure!(
+        strides.len() == 2 && strides[0] == strides[1] && strides[0] >= 1,
+        "strides {strides:?}"
+    );
+    let stride = strides[0] as usize;
+    if let Some(d) = ints("dilations") {
+        ensure!(
+            d.iter().all(|&v| v == 1),
+            "dilations {d:?} are not supported"
+        );
+    }
+    let group = attr(node, "group").map(|a| a.i).unwrap_or(1).max(1) as usize;
+    let auto_pad = attr(node, "auto_pad")
+        .map(|a| String::from_utf8_lossy(&a.s).into_owned())
+        .unwrap_or_else(|| "NOTSET".into());
+    let pads = match auto_pad.as_str() {
+        "SAME_UPPER" => Pads::SameUpper,
+        "NOTSET" => {
+            let p = ints("pads").unwrap_or_else(|| vec![0; 4]);
+            ensure!(p.len() == 4 && p.iter().all(|&v| v >= 0), "pads {p:?}");
+            Pads::Explicit([p[0] as usize, p[1] as usize, p[2] as usize, p[3] as usize])
+        }
+        other => bail!("auto_pad {other} is not supported"),
+    };
+    let k = kh;
+    if group == 1 {
+        // [cout][ci][ky][kx] → [(ky, kx, ci)][cout]
+        let kk = k * k * cin_g;
+        let mut wr = vec![0f32; kk * cout];
+        for o in 0..cout {
+            for ci in 0..cin_g {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let src = ((o * cin_g + ci) * k + ky) * k + kx;
+                        let row = (ky * k + kx) * cin_g + ci;
+                        wr[row * cout + o] = w[src];
+                    }
+                }
+            }
+        }
+        Ok(Op::Dense {
+            k,
+            stride,
+            cin: cin_g,
+            cout,
+            w: wr,
+            b,
+            pads,
+        })
+    } else {
+        ensure!(
+            group == cout && cin_g == 1,
+            "grouped convolution with {group} groups of {cin_g} inputs is not supported"
+        );
+        let c = cout;
+        let mut wr = vec![0f32; k * k * c];
+        for ch in 0..c {
+            for t in 0..k * k {
+                wr[t * c + ch] = w[ch * k * k + t];
+            }
+        }
+        Ok(Op::Depthwise {
+            k,
+            stride,
+            c,
+            w: wr,
+            b,
+            pads,
+        })
+    }
+}
+
+/// Rows of output pixels per gemm block: the block's output stays in L2 for the epilogue
+/// (measured on 640×480, one thread: 16K values per block 78 ms, 64K 75, 256K 74, unblocked 81).
+fn block_rows(k: usize, n: usize) -> usize {
+    ((128 * 1024) / k.max(n)).clamp(32, 4096) / 16 * 16
+}
+
+#[allow(clippy::too_many_arguments)]
+fn dense(
+    x: &Hwc,
+    out: &mut Hwc,
+    k: usize,
+    stride: usize,
+    (top, left): (usize, usize),
+    w: &[f32],
+    b: &[f32],
+    clamp: Option<Clamp>,
+) {
+    let (cin, cout, wo) = (x.c, out.c, out.w);
+    let kk = k * k * cin;
+    let direct = k == 1 && stride == 1 && top == 0 && left == 0;
+    let rows = block_rows(kk, cout);
+    out.data
+        .par_chunks_mut(rows * cout)
+        .enumerate()
+        .for_each(|(bi, dst)| {
+            let m = dst.len() / cout;
+            let p0 = bi * rows;
+            let cols;
+            let lhs: &[f32] = if direct {
+                &x.data[p0 * cin..(p0 + m) * cin]
+            } else {
+                cols = im2col(x, p0, m, wo, k, stride, top, left);
+                &cols
+            };
+            // SAFETY: lhs is m×kk row-major, w is kk×cout row-major, dst is m×cout row-major;
+            // all three slices have exactly those lengths.
+            unsafe {
+                gemm::gemm(
+                    m,
+                    cout,
+                    kk,
+                    dst.as_mut_ptr(),
+                    1,
+                    cout as isize,
+                    false,
+                    lhs.as_ptr(),
+                    1,
+                    kk as isize,
+                    w.as_ptr(),
+                    1,
+                    cout as isize,
+                    0.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
+            epilogue(dst, b, clamp);
+        });
+}
+
+#[allow(clippy::too_many_arguments)]
+fn im2col(
+    x: &Hwc,
+    p0: usize,
+    m: usize,
+    wo: usize,
+    k: usize,
+    stride: usize,
+    top: usize,
+    left: usize,
+) -> Vec<f32> {
+    let cin = x.c;
+    let kk = k * k * cin;
+    let mut cols = vec![0f32; m * kk];
+    for (r, row) in cols.chunks_exact_mut(kk).enumerate() {
+        let (oy, ox) = ((p0 + r) / wo, (p0 + r) % wo);
+        for ky in 0..k {
+            let iy = (oy * stride + ky) as isize - top as isize;
+            if iy < 0 || iy >= x.h as isize {
+                continue;
+            }
+            for kx in 0..k {
+                let ix = (ox * stride + kx) as isize - left as isize;
+                if ix < 0 || ix >= x.w as isize {
+                    continue;
+                }
+                let src = (iy as usize * x.w + ix as usize) * cin;
+                let d = (ky * k + kx) * cin;
+                row[d..d + cin].copy_from_slice(&x.data[src..src + cin]);
+            }
+        }
+    }
+    cols
+}
+
+fn epilogue(dst: &mut [f32], b: &[f32], clamp: Option<Clamp>) {
+    match clamp {
+        Some(Clamp { lo, hi }) => dst.chunks_exact_mut(b.len()).for_each(|px| {
+            for (v, &bb) in px.iter_mut().zip(b) {
+                *v = (*v + bb).clamp(lo, hi);
+            }
+        }),
+        None => dst.chunks_exact_mut(b.len()).for_each(|px| {
+            for (v, &bb) in px.iter_mut().zip(b) {
+                *v += bb;
+            }
+        }),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn depthwise(
+    x: &Hwc,
+    out: &mut Hwc,
+    k: usize,
+    stride: usize,
+    (top, left): (usize, usize),
+    w: &[f32],
+    b: &[f32],
+    clamp: Option<Clamp>,
+) {
+    let (c, wo) = (x.c, out.w);
+    let (lo, hi) = clamp.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi));
+    out.data
+        .par_chunks_mut(wo * c)
+        .enumerate()
+        .for_each(|(oy, row)| {
+            let ky0 = top.saturating_sub(oy * stride);
+            let ky1 = (x.h + top).saturating_sub(oy * stride).min(k);
+            let args = DwRow {
+                x,
+                row_base: oy * stride,
+                top,
+                left,
+                k,
+                stride,
+                ky: (ky0, ky1),
+                w,
+                b,
+                lo,
+                hi,
+            };
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the features were just detected.
+                unsafe { dw_row_avx2(&args, row) };
+                return;
+            }
+            // Without FMA hardware `mul_add` is a slow libm call: multiply, then add.
+            dw_row::<{ cfg!(target_arch = "aarch64") }>(&args, row);
+        });
+}
+
+struct DwRow<'a> {
+    x: &'a Hwc,
+    row_base: usize,
+    top: usize,
+    left: usize,
+    k: usize,
+    stride: usize,
+    ky: (usize, usize),
+    w: &'a [f32],
+    b: &'a [f32],
+    lo: f32,
+    hi: f32,
+}
+
+/// The same loop compiled for AVX2+FMA (the portable build targets SSE2 only).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dw_row_avx2(a: &DwRow, row: &mut [f32]) {
+    dw_row::<true>(a, row)
+}
+
+#[inline(always)]
+fn madd<const FMA: bool>(x: f32, w: f32, acc: f32) -> f32 {
+    if FMA { x.mul_add(w, acc) } else { acc + x * w }
+}
+
+/// One output row. For each pixel, a block of channels accumulates over the taps in registers
+/// (32 channels = 4 AVX vectors, so 4 independent FMA chains hide the FMA latency; one chain of
+/// 8 ran at a quarter of the speed), then bias and clamp; 16/8/1-wide blocks take the rest.
+#[inline(always)]
+fn dw_row<const FMA: bool>(a: &DwRow, row: &mut [f32]) {
+    let c = a.x.c;
+    let wo = row.len() / c;
+    // Pixels whose taps all fall inside the row: these go 4 at a time, sharing each weight load.
+    let first = a.left.div_ceil(a.stride);
+    let last = (a.x.w + a.left).checked_sub(a.k).map(|v| v / a.stride); // inclusive
+    let mut ox = 0;
+    while ox < wo {
+        if c.is_multiple_of(16) && ox >= first && last.is_some_and(|l| ox + 3 <= l) {
+            for ch in (0..c).step_by(16) {
+                dw_quad::<FMA>(a, ox, ch, &mut row[ox * c..(ox + 4) * c]);
+            }
+            ox += 4;
+            continue;
+        }
+        let px = &mut row[ox * c..(ox + 1) * c];
+        let kx0 = a.left.saturating_sub(ox * a.stride);
+        let kx1 = (a.x.w + a.left).saturating_sub(ox * a.stride).min(a.k);
+        let taps = (kx0, kx1);
+        let mut ch = 0;
+        while ch + 32 <= c {
+            dw_block::<FMA, 32>(a, ox, taps, ch, &mut px[ch..ch + 32]);
+            ch += 32;
+        }
+        if ch + 16 <= c {
+            dw_block::<FMA, 16>(a, ox, taps, ch, &mut px[ch..ch + 16]);
+            ch += 16;
+        }
+        if ch + 8 <= c {
+            dw_block::<FMA, 8>(a, ox, taps, ch, &mut px[ch..ch + 8]);
+            ch += 8;
+        }
+        while ch < c {
+            dw_block::<FMA, 1>(a, ox, taps, ch, &mut px[ch..ch + 1]);
+            ch += 1;
+        }
+        ox += 1;
+    }
+}
+
+/// Four neighbouring interior pixels × 16 channels: 8 accumulators, and each tap's weights
+/// are loaded once for the four pixels (640×480 on 2 threads: 62.9 → 56.1 ms for the whole
+/// c4 cut, alternating runs; no change on one thread).
+#[inline(always)]
+fn dw_quad<const FMA: bool>(a: &DwRow, ox: usize, ch: usize, out: &mut [f32]) {
+    let (c, xw, k) = (a.x.c, a.x.w, a.k);
+    let bias: &[f32; 16] = a.b[ch..ch + 16].try_into().unwrap_or(&[0.0; 16]);
+    let mut acc = [*bias; 4];
+    for ky in a.ky.0..a.ky.1 {
+        let iy = a.row_base + ky - a.top;
+        for kx in 0..k {
+            let t = (ky * k + kx) * c + ch;
+            let ws: &[f32; 16] = a.w[t..t + 16].try_into().unwrap_or(&[0.0; 16]);
+            for (p, acc) in acc.iter_mut().enumerate() {
+                let ix = (ox + p) * a.stride + kx - a.left;
+                let s = (iy * xw + ix) * c + ch;
+                let xs: &[f32; 16] = a.x.data[s..s + 16].try_into().unwrap_or(&[0.0; 16]);
+                for l in 0..16 {
+                    acc[l] = madd::<FMA>(xs[l], ws[l], acc[l]);
+                }
+            }
+        }
+    }
+    for (p, acc) in acc.iter().enumerate() {
+        for l in 0..16 {
+            out[p * c + ch + l] = acc[l].clamp(a.lo, a.hi);
+        }
+    }
+}
+
+#[inline(always)]
+fn dw_block<const FMA: bool, const N: usize>(
+    a: &DwRow,
+    ox: usize,
+    (kx0, kx1): (usize, usize),
+    ch: usize,
+    out: &mut [f32],
+) {
+    let (c, xw, k) = (a.x.c, a.x.w, a.k);
+    let mut acc = [0f32; N];
+    acc.copy_from_slice(&a.b[ch..ch + N]);
+    for ky in a.ky.0..a.ky.1 {
+        let iy = a.row_base + ky - a.top;
+        for kx in kx0..kx1 {
+            let ix = ox * a.stride + kx - a.left;
+            let s = (iy * xw + ix) * c + ch;
+            let t = (ky * k + kx) * c + ch;
+            let xs: &[f32; N] = a.x.data[s..s + N].try_into().unwrap_or(&[0.0; N]);
+            let ws: &[f32; N] = a.w[t..t + N].try_into().unwrap_or(&[0.0; N]);
+            for l in 0..N {
+                acc[l] = madd::<FMA>(xs[l], ws[l], acc[l]);
+            }
+        }
+    }
+    for l in 0..N {
+        out[l] = acc[l].clamp(a.lo, a.hi);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random(h: usize, w: usize, c: usize, seed: u64) -> Hwc {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let data = (0..h * w * c)
+            .map(|_| r.random_range(-1.0f32..1.0))
+            .collect();
+        Hwc { h, w, c, data }
+    }
+
+    /// Direct convolution from ONNX-layout weights `[cout][cin/groups][k][k]`.
+    #[allow(clippy::too_many_arguments)]
+    fn naive(
+        x: &Hwc,
+        w: &[f32],
+        b: &[f32],
+        cout: usize,
+        groups: usize,
+        k: usize,
+        stride: usize,
+        (ho, wo, top, left): (usize, usize, usize, usize),
+    ) -> Vec<f32> {
+        let cin_g = x.c / groups;
+        let per_g = cout / groups;
+        let mut out = vec![0f32; ho * wo * cout];
+        for oy in 0..ho {
+            for ox in 0..wo {
+                for o in 0..cout {
+                    let g = o / per_g;
+                    let mut acc = b[o] as f64;
+                    for ci in 0..cin_g {
+                        for ky in 0..k {
+                            for kx in 0..k {
+                                let iy = (oy * stride + ky) as isize - top as isize;
+                                let ix = (ox * stride + kx) as isize - left as isize;
+                                if iy < 0 || ix < 0 || iy >= x.h as isize || ix >= x.w as isize {
+                                    continue;
+                                }
+                                let v = x.data
+                                    [(iy as usize * x.w + ix as usize) * x.c + g * cin_g + ci];
+                                acc += (v * w[((o * cin_g + ci) * k + ky) * k + kx]) as f64;
+                            }
+                        }
+                    }
+                    out[(oy * wo + ox) * cout + o] = acc as f32;
+                }
+            }
+        }
+        out
+    }
+
+    fn node(k: usize, stride: usize, groups: usize, pads: Option<[i64; 4]>) -> pb::NodeProto {
+        let ints = |name: &str, v: Vec<i64>| pb::AttributeProto {
+            name: name.into(),
+            ints: v,
+            ..Default::default()
+        };
+        let mut attribute = vec![
+            ints("kernel_shape", vec![k as i64, k as i64]),
+            ints("strides", vec![stride as i64, stride as i64]),
+            pb::AttributeProto {
+                name: "group".into(),
+                i: groups as i64,
+                ..Default::default()
+            },
+        ];
+        match pads {
+            Some(p) => attribute.push(ints("pads", p.to_vec())),
+            None => attribute.push(pb::AttributeProto {
+                name: "auto_pad".into(),
+                s: b"SAME_UPPER".to_vec(),
+                ..Default::default()
+            }),
+        }
+        pb::NodeProto {
+            input: vec!["x".into(), "w".into(), "b".into()],
+            output: vec!["y".into()],
+            op_type: "Conv".into(),
+            attribute,
+            ..Default::default()
+        }
+    }
+
+    fn tensor(name: &str, dims: &[usize], data: &[f32]) -> pb::TensorProto {
+        pb::TensorProto {
+            name: name.into(),
+            dims: dims.iter().map(|&d| d as i64).collect(),
+            data_type: pb::tensor_proto::DataType::Float as i32,
+            float_data: data.to_vec(),
+            ..Default::default()
+        }
+    }
+
+    /// Every kernel path (group-1 with and without im2col, depthwise per-pixel and 4-pixel
+    /// blocks, 32/16/8/1-wide channel blocks) against the direct sum, at odd sizes, with TF-SAME
+    /// and explicit asymmetric padding, strides 1 and 2, with and without the ReLU6 clamp.
+    #[test]
+    fn convolutions_match_the_direct_sum() {
+        let mut seed = 0;
+        for &(h, w) in &[(7usize, 9usize), (12, 17), (5, 4)] {
+            for &k in &[1usize, 3, 5] {
+                for &stride in &[1usize, 2] {
+                    for &pads in &[None, Some([1i64, 0, 2, 1])] {
+                        for &(cin, cout, groups) in &[
+                            (3usize, 8usize, 1usize),
+                            (16, 24, 1),
+                            (48, 48, 48),
+                            (56, 56, 56),
+                            (5, 5, 5),
+                        ] {
+                            seed += 1;
+                            let x = random(h, w, cin, seed);
+                            let wt = random(1, 1, cout * (cin / groups) * k * k, seed + 1000).data;
+                            let b = random(1, 1, cout, seed + 2000).data;
+                            let (tw, tb) = (
+                                tensor("w", &[cout, cin / groups, k, k], &wt),
+                                tensor("b", &[cout], &b),
+                            );
+                            let inits = HashMap::from([("w", &tw), ("b", &tb)]);
+                            let op = conv(&node(k, stride, groups, pads), &inits).unwrap();
+                            let p = match pads {
+                                None => Pads::SameUpper,
+                                Some(p) => Pads::Explicit(p.map(|v| v as usize)),
+                            };
+                            let Ok((ho, top)) = p.resolve(0, h, k, stride) else {
+                                continue;
+                            };
+                            let Ok((wo, left)) = p.resolve(1, w, k, stride) else {
+                                continue;
+                            };
+                            let want =
+                                naive(&x, &wt, &b, cout, groups, k, stride, (ho, wo, top, left));
+                            for clamp in [None, Some(Clamp { lo: 0.0, hi: 0.5 })] {
+                                let mut out = Hwc {
+                                    h: ho,
+                                    w: wo,
+                                    c: cout,
+                                    data: vec![f32::NAN; ho * wo * cout],
+                                };
+                                match &op {
+                                    Op::Dense { w, b, .. } => {
+                                        dense(&x, &mut out, k, stride, (top, left), w, b, clamp)
+                                    }
+                                    Op::Depthwise { w, b, .. } => {
+                                        depthwise(&x, &mut out, k, stride, (top, left), w, b, clamp)
+                                    }
+                                    _ => unreachable!(),
+                                }
+                                let case = format!(
+                                    "{h}x{w} k{k} s{stride} pads {pads:?} {cin}->{cout}/{groups} clamp {clamp:?}"
+                                );
+                                for (i, (&got, &v)) in out.data.iter().zip(&want).enumerate() {
+                                    let v = clamp.map_or(v, |c| v.clamp(c.lo, c.hi));
+                                    assert!(
+                                        (got - v).abs() <= 1e-4 * (1.0 + v.abs()),
+                                        "{case}: value {i} is {got}, direct sum {v}"
+                                    );
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn unsupported_graphs_are_refused_by_name() {
+        let inits = HashMap::new();
+        let err = conv(&node(3, 1, 1, None), &inits).unwrap_err();
+        assert!(format!("{err:#}").contains("weight `w`"), "{err:#}");
+        let wt = vec![0.0; 4 * 2 * 9];
+        let t = tensor("w", &[4, 2, 3, 3], &wt);
+        let tb = tensor("b", &[4], &[0.0; 4]);
+        let inits = HashMap::from([("w", &t), ("b", &tb)]);
+        let err = conv(&node(3, 1, 2, None), &inits).unwrap_err();
+        assert!(format!("{err:#}").contains("2 groups"), "{err:#}");
+        let err = NativeC4::from_onnx(b"\x01\x02garbage").err().unwrap();
+        assert!(format!("{err:#}").contains("ONNX"), "{err:#}");
+    }
+}
