@@ -113,6 +113,10 @@ struct Layer {
     clamp: Option<Clamp>,
 }
 
+/// Most values the buffer pool keeps (256 MB), so a process that saw many input sizes does not
+/// keep buffers for each.
+const POOL_MAX_VALUES: usize = 64 << 20;
+
 /// The c3/c4 part of the backbone graph, ready to run.
 pub struct NativeC4 {
     layers: Vec<Layer>,
@@ -422,10 +426,11 @@ impl NativeC4 {
     }
 
     fn recycle(&self, data: Vec<f32>) {
-        if let Ok(mut p) = self.pool.lock()
-            && p.len() < 32
-        {
-            p.push(data);
+        if let Ok(mut p) = self.pool.lock() {
+            let held: usize = p.iter().map(|b| b.capacity()).sum();
+            if p.len() < 32 && held + data.capacity() <= POOL_MAX_VALUES {
+                p.push(data);
+            }
         }
     }
 }
