@@ -124,7 +124,7 @@ impl Backbone {
                 self.native.get_or_init(|| n)
             }
         };
-        let (c3, c4) = native.run(effnet_native::image_hwc(img, pw, ph))?;
+        let (c3, c4) = native.run(effnet_native::image_hwc(img, pw, ph, normalise))?;
         let map = |m: effnet_native::Hwc| FeatureMap {
             channels: m.c,
             height: m.h,

@@ -51,28 +51,48 @@ struct Clamp {
 
 #[derive(Debug)]
 enum Op {
-    /// Group-1 convolution as (im2col when k > 1 or stride > 1) × weights. `w` is `[k·k·cin][cout]`
-    /// in im2col order `(ky, kx, ci)`.
-    Dense {
-        k: usize,
-        stride: usize,
-        cin: usize,
-        cout: usize,
-        w: Vec<f32>,
-        b: Vec<f32>,
-        pads: Pads,
-    },
-    /// One filter per channel; `w` is `[ky][kx][c]`.
-    Depthwise {
-        k: usize,
-        stride: usize,
-        c: usize,
-        w: Vec<f32>,
-        b: Vec<f32>,
-        pads: Pads,
-    },
+    Conv(Conv),
     Add,
     Clip(Clamp),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ConvKind {
+    /// Group 1, as (im2col when k > 1 or stride > 1) × weights. `w` is `[k·k·cin][cout]` in
+    /// im2col order `(ky, kx, ci)`.
+    Dense,
+    /// One filter per channel (`cin == cout`); `w` is `[ky][kx][c]`.
+    Depthwise,
+}
+
+#[derive(Debug)]
+struct Conv {
+    kind: ConvKind,
+    k: usize,
+    stride: usize,
+    cin: usize,
+    cout: usize,
+    w: Vec<f32>,
+    b: Vec<f32>,
+    pads: Pads,
+}
+
+impl Conv {
+    /// Output height, width and the padding before the first row and column, for an input of
+    /// `h`×`w`.
+    fn geometry(&self, h: usize, w: usize) -> Result<(usize, usize, (usize, usize))> {
+        let (ho, top) = self.pads.resolve(0, h, self.k, self.stride)?;
+        let (wo, left) = self.pads.resolve(1, w, self.k, self.stride)?;
+        Ok((ho, wo, (top, left)))
+    }
+
+    /// `out` (already sized by [`Self::geometry`]) from `x`, with the fused clamp.
+    fn apply(&self, x: &Hwc, out: &mut Hwc, origin: (usize, usize), clamp: Option<Clamp>) {
+        match self.kind {
+            ConvKind::Dense => dense(self, x, out, origin, clamp),
+            ConvKind::Depthwise => depthwise(self, x, out, origin, clamp),
+        }
+    }
 }
 
 /// Padding rule of a convolution: TF "SAME" (extra row/column at the end) or explicit.
@@ -265,7 +285,7 @@ impl NativeC4 {
                     && prev.clamp.is_none()
                     && conv_out != c3
                     && conv_out != c4
-                    && matches!(prev.op, Op::Dense { .. } | Op::Depthwise { .. })
+                    && matches!(prev.op, Op::Conv(_))
                 {
                     prev.clamp = Some(*c);
                     alias.insert(l.output, conv_out);
@@ -314,42 +334,18 @@ impl NativeC4 {
                     .with_context(|| format!("{}: input freed or missing", l.name))
             };
             let out = match &l.op {
-                Op::Dense {
-                    k,
-                    stride,
-                    cin,
-                    cout,
-                    w,
-                    b,
-                    pads,
-                } => {
+                Op::Conv(cv) => {
                     let x = get(l.inputs[0])?;
                     ensure!(
-                        x.c == *cin,
-                        "{}: {} channels in, expected {cin}",
+                        x.c == cv.cin,
+                        "{}: {} channels in, expected {}",
                         l.name,
-                        x.c
+                        x.c,
+                        cv.cin
                     );
-                    let (ho, top) = pads.resolve(0, x.h, *k, *stride).context(l.name.clone())?;
-                    let (wo, left) = pads.resolve(1, x.w, *k, *stride).context(l.name.clone())?;
-                    let mut out = self.buffer(ho, wo, *cout);
-                    dense(x, &mut out, *k, *stride, (top, left), w, b, l.clamp);
-                    out
-                }
-                Op::Depthwise {
-                    k,
-                    stride,
-                    c,
-                    w,
-                    b,
-                    pads,
-                } => {
-                    let x = get(l.inputs[0])?;
-                    ensure!(x.c == *c, "{}: {} channels in, expected {c}", l.name, x.c);
-                    let (ho, top) = pads.resolve(0, x.h, *k, *stride).context(l.name.clone())?;
-                    let (wo, left) = pads.resolve(1, x.w, *k, *stride).context(l.name.clone())?;
-                    let mut out = self.buffer(ho, wo, *c);
-                    depthwise(x, &mut out, *k, *stride, (top, left), w, b, l.clamp);
+                    let (ho, wo, origin) = cv.geometry(x.h, x.w).context(l.name.clone())?;
+                    let mut out = self.buffer(ho, wo, cv.cout);
+                    cv.apply(x, &mut out, origin, l.clamp);
                     out
                 }
                 Op::Add => {
@@ -435,8 +431,10 @@ impl NativeC4 {
     }
 }
 
-/// The normalised image `(v - 127) / 128`, zero-padded right/bottom to `pw`×`ph`.
-pub fn image_hwc(img: &RgbImage, pw: usize, ph: usize) -> Hwc {
+/// `img` at the top-left of a `pw`×`ph` channels-last image, `f` applied to each value, zeros
+/// elsewhere (right/bottom padding): the layout [`NativeC4::run`] takes, as
+/// `imgops::nchw_padded` makes tract's.
+pub fn image_hwc(img: &RgbImage, pw: usize, ph: usize, f: impl Fn(u8) -> f32) -> Hwc {
     let mut data = vec![0f32; pw * ph * 3];
     let (w, h) = (img.width() as usize, img.height() as usize);
     let raw = img.as_raw();
@@ -444,7 +442,7 @@ pub fn image_hwc(img: &RgbImage, pw: usize, ph: usize) -> Hwc {
         let src = &raw[y * w * 3..(y * w + w.min(pw)) * 3];
         let dst = &mut data[y * pw * 3..(y * pw + w.min(pw)) * 3];
         for (d, &s) in dst.iter_mut().zip(src) {
-            *d = (s as f32 - 127.0) / 128.0;
+            *d = f(s);
         }
     }
     Hwc {
@@ -553,7 +551,8 @@ fn conv(node: &pb::NodeProto, inits: &HashMap<&str, &pb::TensorProto>) -> Result
                 }
             }
         }
-        Ok(Op::Dense {
+        Ok(Op::Conv(Conv {
+            kind: ConvKind::Dense,
             k,
             stride,
             cin: cin_g,
@@ -561,7 +560,7 @@ fn conv(node: &pb::NodeProto, inits: &HashMap<&str, &pb::TensorProto>) -> Result
             w: wr,
             b,
             pads,
-        })
+        }))
     } else {
         ensure!(
             group == cout && cin_g == 1,
@@ -574,14 +573,16 @@ fn conv(node: &pb::NodeProto, inits: &HashMap<&str, &pb::TensorProto>) -> Result
                 wr[t * c + ch] = w[ch * k * k + t];
             }
         }
-        Ok(Op::Depthwise {
+        Ok(Op::Conv(Conv {
+            kind: ConvKind::Depthwise,
             k,
             stride,
-            c,
+            cin: c,
+            cout: c,
             w: wr,
             b,
             pads,
-        })
+        }))
     }
 }
 
@@ -591,17 +592,8 @@ fn block_rows(k: usize, n: usize) -> usize {
     ((128 * 1024) / k.max(n)).clamp(32, 4096) / 16 * 16
 }
 
-#[allow(clippy::too_many_arguments)]
-fn dense(
-    x: &Hwc,
-    out: &mut Hwc,
-    k: usize,
-    stride: usize,
-    (top, left): (usize, usize),
-    w: &[f32],
-    b: &[f32],
-    clamp: Option<Clamp>,
-) {
+fn dense(cv: &Conv, x: &Hwc, out: &mut Hwc, (top, left): (usize, usize), clamp: Option<Clamp>) {
+    let (k, stride, w, b) = (cv.k, cv.stride, &cv.w, &cv.b);
     let (cin, cout, wo) = (x.c, out.c, out.w);
     let kk = k * k * cin;
     let direct = k == 1 && stride == 1 && top == 0 && left == 0;
@@ -698,17 +690,8 @@ fn epilogue(dst: &mut [f32], b: &[f32], clamp: Option<Clamp>) {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn depthwise(
-    x: &Hwc,
-    out: &mut Hwc,
-    k: usize,
-    stride: usize,
-    (top, left): (usize, usize),
-    w: &[f32],
-    b: &[f32],
-    clamp: Option<Clamp>,
-) {
+fn depthwise(cv: &Conv, x: &Hwc, out: &mut Hwc, (top, left): (usize, usize), clamp: Option<Clamp>) {
+    let (k, stride, w, b) = (cv.k, cv.stride, &cv.w, &cv.b);
     let (c, wo) = (x.c, out.w);
     let (lo, hi) = clamp.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi));
     out.data
@@ -994,15 +977,12 @@ mod tests {
                                 tensor("b", &[cout], &b),
                             );
                             let inits = HashMap::from([("w", &tw), ("b", &tb)]);
-                            let op = conv(&node(k, stride, groups, pads), &inits).unwrap();
-                            let p = match pads {
-                                None => Pads::SameUpper,
-                                Some(p) => Pads::Explicit(p.map(|v| v as usize)),
+                            let Op::Conv(cv) =
+                                conv(&node(k, stride, groups, pads), &inits).unwrap()
+                            else {
+                                panic!("Conv node parsed as another op");
                             };
-                            let Ok((ho, top)) = p.resolve(0, h, k, stride) else {
-                                continue;
-                            };
-                            let Ok((wo, left)) = p.resolve(1, w, k, stride) else {
+                            let Ok((ho, wo, (top, left))) = cv.geometry(h, w) else {
                                 continue;
                             };
                             let want =
@@ -1014,15 +994,7 @@ mod tests {
                                     c: cout,
                                     data: vec![f32::NAN; ho * wo * cout],
                                 };
-                                match &op {
-                                    Op::Dense { w, b, .. } => {
-                                        dense(&x, &mut out, k, stride, (top, left), w, b, clamp)
-                                    }
-                                    Op::Depthwise { w, b, .. } => {
-                                        depthwise(&x, &mut out, k, stride, (top, left), w, b, clamp)
-                                    }
-                                    _ => unreachable!(),
-                                }
+                                cv.apply(&x, &mut out, (top, left), clamp);
                                 let case = format!(
                                     "{h}x{w} k{k} s{stride} pads {pads:?} {cin}->{cout}/{groups} clamp {clamp:?}"
                                 );

@@ -230,17 +230,10 @@ impl FeatureExtractor {
         } else {
             img
         };
-        let (w, h) = (aw as usize, ah as usize);
-        let (pw, ph) = (w.div_ceil(PAD) * PAD, h.div_ceil(PAD) * PAD);
+        // `features_c4` checks the channel counts and that c3/c4 are the padded image at
+        // strides 8 (`CELL`) and 16.
         let f = self.backbone.features_c4(img)?;
-        let (gw, gh) = (pw / CELL, ph / CELL);
-        ensure!(
-            (f.c3.channels, f.c3.height, f.c3.width) == (C3_DIM, gh, gw)
-                && (f.c4.channels, f.c4.height, f.c4.width) == (C4_DIM, gh / 2, gw / 2),
-            "backbone maps of shapes {:?} and {:?}",
-            (f.c3.channels, f.c3.height, f.c3.width),
-            (f.c4.channels, f.c4.height, f.c4.width)
-        );
+        let (gw, gh) = (f.c3.width, f.c3.height);
         let (c3, c4) = (&f.c3.data, &f.c4.data);
         let wt = self.config.c4_weight;
         let n = gw * gh;

@@ -92,7 +92,6 @@ pub fn compute_features(
     on_frame: &(dyn Fn() + Sync),
 ) -> Result<u32> {
     use rayon::prelude::*;
-    use tract_linalg::multithread::{Executor, multithread_tract_scope};
     let batch_len = rayon::current_num_threads().max(1);
     let mut n = 0u32;
     let mut frames = frames.peekable();
@@ -122,7 +121,8 @@ pub fn compute_features(
                 let Some(img) = img else {
                     return Ok((frame, None));
                 };
-                let f = multithread_tract_scope(Executor::SingleThread, || extractor.extract(&img))
+                let f = extractor
+                    .extract(&img)
                     .with_context(|| format!("descriptors of frame {frame}"))?;
                 Ok((frame, Some(f)))
             })
