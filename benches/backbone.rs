@@ -79,5 +79,66 @@ fn main() -> Result<()> {
             );
         }
     }
+    split(&net, &imgops::resize_rgb(&frame, 640, 480), cores)
+}
+
+/// Where the native runner's time goes at 640×480: per layer kind, the median over rounds of
+/// the kind's summed wall time.
+fn split(net: &Backbone, img: &RgbImage, cores: usize) -> Result<()> {
+    println!("\nnative split at 640x480 (ms, median of {ROUNDS}; layers timed one by one)");
+    let mut kinds: Vec<&'static str> = Vec::new();
+    let mut rows = Vec::new();
+    for threads in [1usize, 2].into_iter().filter(|&t| t <= cores) {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()?;
+        let mut per: Vec<Vec<(&'static str, f64)>> = Vec::new();
+        pool.install(|| -> Result<()> {
+            net.profile_c4(img)?;
+            for _ in 0..ROUNDS {
+                let mut sums: Vec<(&'static str, f64)> = Vec::new();
+                for l in net.profile_c4(img)? {
+                    match sums.iter_mut().find(|(k, _)| *k == l.kind) {
+                        Some((_, ms)) => *ms += l.ms,
+                        None => sums.push((l.kind, l.ms)),
+                    }
+                }
+                per.push(sums);
+            }
+            Ok(())
+        })?;
+        if std::env::var_os("SHOWTELL_BENCH_LAYERS").is_some() {
+            // One more round, layer by layer.
+            for l in pool.install(|| net.profile_c4(img))? {
+                println!("  {threads}T {:>7.2} ms  {:<12} {}", l.ms, l.kind, l.name);
+            }
+        }
+        for (k, _) in &per[0] {
+            if !kinds.contains(k) {
+                kinds.push(k);
+            }
+        }
+        rows.push((threads, per));
+    }
+    print!("{:<8}", "threads");
+    for k in kinds.iter().chain(&["total"]) {
+        print!(" {k:>13}");
+    }
+    println!();
+    for (threads, per) in rows {
+        print!("{threads:<8}");
+        for k in &kinds {
+            let v: Vec<f64> = per
+                .iter()
+                .map(|s| s.iter().filter(|(n, _)| n == k).map(|(_, ms)| ms).sum())
+                .collect();
+            print!(" {:>13.1}", median(v));
+        }
+        let total: Vec<f64> = per
+            .iter()
+            .map(|s| s.iter().map(|(_, ms)| ms).sum())
+            .collect();
+        println!(" {:>13.1}", median(total));
+    }
     Ok(())
 }

@@ -112,19 +112,14 @@ impl Backbone {
 
     /// c3 and c4 only: the stride-32 stages and the 1280-channel head conv (about 37 % of the
     /// multiply-adds at 640×480) are never run. For heads that do not read c5. Runs the native
-    /// channels-last path (`effnet_native`; `cargo bench --bench backbone`: 1.2–1.4× faster
+    /// channels-last path (`effnet_native`; `cargo bench --bench backbone`: about 2× faster
     /// than tract on 2 cores, outputs within 1e-5 of the largest activation); rayon's pool
     /// sets its threads.
     pub fn features_c4(&self, img: &RgbImage) -> Result<FeaturesC4> {
         let (w, h, pw, ph) = padded(img)?;
-        let native = match self.native.get() {
-            Some(n) => n,
-            None => {
-                let n = NativeC4::from_file(&self.path)?;
-                self.native.get_or_init(|| n)
-            }
-        };
-        let (c3, c4) = native.run(effnet_native::image_hwc(img, pw, ph, normalise))?;
+        let (c3, c4) = self
+            .native()?
+            .run(effnet_native::image_hwc(img, pw, ph, normalise))?;
         let map = |m: effnet_native::Hwc| FeatureMap {
             channels: m.c,
             height: m.h,
@@ -132,6 +127,23 @@ impl Backbone {
             data: m.to_chw(),
         };
         check_c4(map(c3), map(c4), w, h, pw, ph)
+    }
+
+    /// Per-layer wall times of the native c3/c4 cut on `img` (the benchmark's split).
+    pub fn profile_c4(&self, img: &RgbImage) -> Result<Vec<effnet_native::LayerTime>> {
+        let (_, _, pw, ph) = padded(img)?;
+        let image = effnet_native::image_hwc(img, pw, ph, normalise);
+        Ok(self.native()?.run_profiled(image)?.2)
+    }
+
+    fn native(&self) -> Result<&NativeC4> {
+        Ok(match self.native.get() {
+            Some(n) => n,
+            None => {
+                let n = NativeC4::from_file(&self.path)?;
+                self.native.get_or_init(|| n)
+            }
+        })
     }
 
     /// [`Self::features_c4`] computed by tract: the reference the native path is tested and

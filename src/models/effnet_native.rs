@@ -1,13 +1,15 @@
 //! EfficientNet-Lite0 up to c3/c4, run natively in channels-last layout.
 //!
-//! tract runs the same graph correctly, but two of its parts dominate at 640×480 on 2 cores:
-//! depthwise convolutions (22 of 78 ms, about 8 GMAC/s) and the ReLU6 after them, which tract
-//! leaves as separate Max and Min passes (6 ms). Here a depthwise convolution is one pass over
-//! channel-contiguous rows with bias and ReLU6 in the same loop, and each 1×1 convolution is a
-//! row-blocked `gemm` whose bias/ReLU6 epilogue runs on the block while it is still in cache.
-//! The graph is read from the ONNX file itself (the one `effnet_export` writes), so the two
-//! paths cannot drift apart; tract stays the reference (see the tests) and runs everything
-//! else (c5, logits).
+//! tract runs the same graph correctly, but at 640×480 on 2 cores it spends most of its time
+//! on depthwise convolutions (about 8 GMAC/s), separate ReLU6 passes, and moving the large
+//! expanded activations of the first blocks through memory. Here each inverted-residual block
+//! (1×1 expand, depthwise, 1×1 project, residual add) is one [`Op::Block`] run row by row, so
+//! its expanded activation stays in cache; the 1×1 convolutions use prepacked weights and an
+//! AVX2 kernel with bias, ReLU6 and residual in the store, and the depthwise ones an AVX2
+//! kernel over 4 pixels × 16 channels. The graph is read from the ONNX file itself (the one
+//! `effnet_export` writes), so the two paths cannot drift apart; tract stays the reference (see
+//! the tests) and runs everything else (c5, logits). Other targets run the same plan on
+//! portable loops and `gemm`.
 
 use std::collections::{HashMap, HashSet};
 use std::path::Path;
@@ -52,8 +54,35 @@ struct Clamp {
 #[derive(Debug)]
 enum Op {
     Conv(Conv),
+    /// Expand → depthwise → project (→ residual add), run row by row (see [`Block`]).
+    Block(Box<Block>),
     Add,
     Clip(Clamp),
+}
+
+impl Op {
+    /// The layer's role in an inverted-residual network, for the benchmark's split.
+    fn kind(&self) -> &'static str {
+        match self {
+            Op::Conv(c) => match c.kind {
+                ConvKind::Depthwise => "depthwise",
+                ConvKind::Dense if c.k > 1 => "stem",
+                ConvKind::Dense if c.cout > c.cin => "expand 1x1",
+                ConvKind::Dense => "project 1x1",
+            },
+            Op::Block(_) => "block",
+            Op::Add => "residual add",
+            Op::Clip(_) => "clip",
+        }
+    }
+}
+
+/// Wall time of one layer of [`NativeC4::run_profiled`].
+#[derive(Debug, Clone)]
+pub struct LayerTime {
+    pub name: String,
+    pub kind: &'static str,
+    pub ms: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -75,6 +104,9 @@ struct Conv {
     w: Vec<f32>,
     b: Vec<f32>,
     pads: Pads,
+    /// Dense only: `w` as [`pack16`] lays it out, and `b` zero-padded to whole panels.
+    packed: Vec<f32>,
+    bias16: Vec<f32>,
 }
 
 impl Conv {
@@ -92,6 +124,286 @@ impl Conv {
             ConvKind::Dense => dense(self, x, out, origin, clamp),
             ConvKind::Depthwise => depthwise(self, x, out, origin, clamp),
         }
+    }
+}
+
+/// A convolution with its fused output clamp.
+#[derive(Debug)]
+struct Stage {
+    conv: Conv,
+    clamp: Option<Clamp>,
+}
+
+/// An inverted-residual block (1×1 expand, depthwise, 1×1 project, optional residual add) run
+/// one output row at a time. Layer by layer, the expanded activation (96 channels at 320×240,
+/// 29 MB, for 640×480 input) goes out to memory and comes back for the depthwise pass, which
+/// made the first blocks memory-bound: here each thread keeps the last `k` expanded rows in a
+/// ring (about 370 KB there, inside L2), and only the block's input and output touch memory.
+#[derive(Debug)]
+struct Block {
+    expand: Option<Stage>,
+    dw: Stage,
+    project: Stage,
+    residual: bool,
+}
+
+impl Block {
+    fn geometry(&self, h: usize, w: usize) -> Result<(usize, usize, (usize, usize))> {
+        self.dw.conv.geometry(h, w)
+    }
+
+    fn apply(&self, x: &Hwc, out: &mut Hwc, (top, left): (usize, usize)) {
+        let (dw, proj) = (&self.dw.conv, &self.project.conv);
+        let (k, stride, ce) = (dw.k, dw.stride, dw.cin);
+        let (xw, cin, wo, cout) = (x.w, x.c, out.w, out.c);
+        // Each chunk of output rows recomputes the `k - stride` expanded rows it shares with
+        // the chunk above, so a few chunks per thread: enough to balance a noisy machine.
+        let chunks = (rayon::current_num_threads() * 2)
+            .min(out.h.div_ceil(8))
+            .max(1);
+        let rows_per = out.h.div_ceil(chunks);
+        out.data
+            .par_chunks_mut(rows_per * wo * cout)
+            .enumerate()
+            .for_each(|(ci, dst)| {
+                SCRATCH.with_borrow_mut(|(ring, dwrow)| {
+                    if self.expand.is_some() {
+                        ring.resize(k * xw * ce, 0.0);
+                    }
+                    dwrow.resize(wo * ce, 0.0);
+                    // Which input row each ring slot holds (row `iy` lives in slot `iy % k`).
+                    let mut held = [usize::MAX; MAX_K];
+                    for (r, drow) in dst.chunks_exact_mut(wo * cout).enumerate() {
+                        let oy = ci * rows_per + r;
+                        let (ky0, ky1) = taps(oy * stride, top, x.h, k);
+                        let mut rows: [&[f32]; MAX_K] = [&[]; MAX_K];
+                        if let Some(e) = &self.expand {
+                            for ky in ky0..ky1 {
+                                let iy = oy * stride + ky - top;
+                                if held[iy % k] != iy {
+                                    let slot = &mut ring[iy % k * xw * ce..][..xw * ce];
+                                    pointwise(e, &x.data[iy * xw * cin..][..xw * cin], slot, None);
+                                    held[iy % k] = iy;
+                                }
+                            }
+                            for ky in ky0..ky1 {
+                                let iy = oy * stride + ky - top;
+                                rows[ky - ky0] = &ring[iy % k * xw * ce..][..xw * ce];
+                            }
+                        } else {
+                            for ky in ky0..ky1 {
+                                let iy = oy * stride + ky - top;
+                                rows[ky - ky0] = &x.data[iy * xw * ce..][..xw * ce];
+                            }
+                        }
+                        dw_one_row(dw, &rows[..ky1 - ky0], ky0, xw, left, self.dw.clamp, dwrow);
+                        let res = self.residual.then(|| &x.data[oy * xw * cin..][..xw * cin]);
+                        debug_assert_eq!(proj.cout, cout);
+                        pointwise(&self.project, dwrow, drow, res);
+                    }
+                })
+            });
+    }
+}
+
+thread_local! {
+    /// Per-thread expanded-row ring and depthwise output row of [`Block::apply`], kept across
+    /// calls so the pages are not faulted in again each frame.
+    static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// A 1×1 stride-1 convolution of the pixels in `x` into `dst` (pixel-major), with bias, clamp
+/// and an optional residual added after the clamp.
+fn pointwise(st: &Stage, x: &[f32], dst: &mut [f32], res: Option<&[f32]>) {
+    product(&st.conv, x, dst, st.clamp, res);
+}
+
+/// `dst = clamp(lhs × w + b) + res` for a group-1 convolution, `lhs` holding one row of
+/// `k·k·cin` values (im2col order) per output pixel.
+fn product(cv: &Conv, lhs: &[f32], dst: &mut [f32], clamp: Option<Clamp>, res: Option<&[f32]>) {
+    let (kk, n) = (cv.w.len() / cv.cout, cv.cout);
+    let m = dst.len() / n;
+    assert!(
+        lhs.len() == m * kk && dst.len() == m * n && res.is_none_or(|r| r.len() == m * n),
+        "{m}x{kk}x{n} product: slices of {}, {}",
+        lhs.len(),
+        dst.len()
+    );
+    #[cfg(target_arch = "x86_64")]
+    if !cv.packed.is_empty()
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+    {
+        let (lo, hi) = clamp.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi));
+        // SAFETY: the features were just detected; the lengths were checked above and
+        // `packed` was built for this `kk`×`n`.
+        unsafe { packed_avx2(m, kk, n, lhs, &cv.packed, &cv.bias16, (lo, hi), res, dst) };
+        return;
+    }
+    matmul(m, n, kk, lhs, &cv.w, dst);
+    epilogue(dst, &cv.b, clamp, res);
+}
+
+/// Weights `[kk][n]` regrouped in panels of 16 output channels, `[n / 16][kk][16]` (the last
+/// panel zero-padded), so [`packed_avx2`] reads each panel as one contiguous stream. Empty when
+/// `n` is not a multiple of 8 (the kernel stores 8 or 16 lanes).
+fn pack16(w: &[f32], kk: usize, n: usize) -> Vec<f32> {
+    if !n.is_multiple_of(8) {
+        return Vec::new();
+    }
+    let panels = n.div_ceil(16);
+    let mut out = vec![0f32; panels * kk * 16];
+    for (r, row) in w.chunks_exact(n).enumerate() {
+        for (j, &v) in row.iter().enumerate() {
+            out[((j / 16) * kk + r) * 16 + j % 16] = v;
+        }
+    }
+    out
+}
+
+/// `dst = clamp(lhs × w + b) + res` with AVX2: 6 pixels × 16 output channels per tile (12
+/// accumulators, started at the bias), the pixel values broadcast straight from `lhs` and the
+/// clamp and residual applied before the one store. Replaces `gemm` plus a separate epilogue
+/// pass: `gemm` repacks both operands on every call, which cost most at the small `k` (16–40)
+/// and small `m` (one row of pixels) this network has.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn packed_avx2(
+    m: usize,
+    kk: usize,
+    n: usize,
+    lhs: &[f32],
+    packed: &[f32],
+    bias16: &[f32],
+    clamp: (f32, f32),
+    res: Option<&[f32]>,
+    dst: &mut [f32],
+) {
+    let mut p = 0;
+    while p < m {
+        let rows = (m - p).min(6);
+        for panel in 0..n.div_ceil(16) {
+            let t = Tile {
+                kk,
+                n,
+                lhs: &lhs[p * kk..(p + rows) * kk],
+                w: &packed[panel * kk * 16..(panel + 1) * kk * 16],
+                bias: &bias16[panel * 16..panel * 16 + 16],
+                clamp,
+                res: res.map(|r| &r[p * n..(p + rows) * n]),
+                col: panel * 16,
+            };
+            let out = &mut dst[p * n..(p + rows) * n];
+            // SAFETY: AVX2/FMA are enabled here; each slice holds `rows` rows.
+            unsafe {
+                match rows {
+                    6 => tile_avx2::<6>(&t, out),
+                    5 => tile_avx2::<5>(&t, out),
+                    4 => tile_avx2::<4>(&t, out),
+                    3 => tile_avx2::<3>(&t, out),
+                    2 => tile_avx2::<2>(&t, out),
+                    _ => tile_avx2::<1>(&t, out),
+                }
+            }
+        }
+        p += rows;
+    }
+}
+
+/// One `MR`×16 tile of [`packed_avx2`]: rows of `lhs`, one weight panel, output columns
+/// `col..col + 16` (or `+ 8` at the last panel of an `n` that is 8 mod 16).
+#[cfg(target_arch = "x86_64")]
+struct Tile<'a> {
+    kk: usize,
+    n: usize,
+    lhs: &'a [f32],
+    w: &'a [f32],
+    bias: &'a [f32],
+    clamp: (f32, f32),
+    res: Option<&'a [f32]>,
+    col: usize,
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn tile_avx2<const MR: usize>(t: &Tile, out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let (kk, n, col) = (t.kk, t.n, t.col);
+    let wide = col + 16 <= n;
+    debug_assert!(t.lhs.len() == MR * kk && out.len() == MR * n && t.w.len() == kk * 16);
+    debug_assert!(col + 8 <= n && t.bias.len() == 16);
+    // SAFETY (whole body): the slices have the lengths asserted above, and only the first 8
+    // output lanes are touched when `wide` is false.
+    unsafe {
+        let (a, w) = (t.lhs.as_ptr(), t.w.as_ptr());
+        let b = t.bias.as_ptr();
+        let mut acc = [[_mm256_loadu_ps(b), _mm256_loadu_ps(b.add(8))]; MR];
+        for k in 0..kk {
+            let (w0, w1) = (
+                _mm256_loadu_ps(w.add(k * 16)),
+                _mm256_loadu_ps(w.add(k * 16 + 8)),
+            );
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let x = _mm256_broadcast_ss(&*a.add(r * kk + k));
+                acc[0] = _mm256_fmadd_ps(x, w0, acc[0]);
+                acc[1] = _mm256_fmadd_ps(x, w1, acc[1]);
+            }
+        }
+        let (lo, hi) = (_mm256_set1_ps(t.clamp.0), _mm256_set1_ps(t.clamp.1));
+        for (r, acc) in acc.iter().enumerate() {
+            let o = out.as_mut_ptr().add(r * n + col);
+            let mut v0 = _mm256_min_ps(_mm256_max_ps(acc[0], lo), hi);
+            let mut v1 = _mm256_min_ps(_mm256_max_ps(acc[1], lo), hi);
+            if let Some(res) = t.res {
+                let q = res.as_ptr().add(r * n + col);
+                v0 = _mm256_add_ps(v0, _mm256_loadu_ps(q));
+                if wide {
+                    v1 = _mm256_add_ps(v1, _mm256_loadu_ps(q.add(8)));
+                }
+            }
+            _mm256_storeu_ps(o, v0);
+            if wide {
+                _mm256_storeu_ps(o.add(8), v1);
+            }
+        }
+    }
+}
+
+/// `dst = lhs × rhs` for row-major `m×k` and `k×n` matrices.
+fn matmul(m: usize, n: usize, k: usize, lhs: &[f32], rhs: &[f32], dst: &mut [f32]) {
+    assert!(
+        lhs.len() == m * k && rhs.len() == k * n && dst.len() == m * n,
+        "matmul {m}x{k}x{n}: slices of {}, {}, {}",
+        lhs.len(),
+        rhs.len(),
+        dst.len()
+    );
+    // SAFETY: the three slices have exactly the lengths of the row-major shapes given.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            lhs.as_ptr(),
+            1,
+            k as isize,
+            rhs.as_ptr(),
+            1,
+            n as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
     }
 }
 
@@ -296,6 +608,7 @@ impl NativeC4 {
         }
         let c3 = alias.get(&c3).copied().unwrap_or(c3);
         let c4 = alias.get(&c4).copied().unwrap_or(c4);
+        let fused = fuse_blocks(fused, &[c3, c4], slots);
         let mut last_use = vec![0usize; slots];
         for (i, l) in fused.iter().enumerate() {
             for &s in &l.inputs {
@@ -317,6 +630,17 @@ impl NativeC4 {
 
     /// c3 and c4 of an image given as normalised, padded HWC values (3 channels).
     pub fn run(&self, image: Hwc) -> Result<(Hwc, Hwc)> {
+        self.run_with(image, None)
+    }
+
+    /// [`Self::run`], also timing each layer (for `cargo bench --bench backbone`'s split).
+    pub fn run_profiled(&self, image: Hwc) -> Result<(Hwc, Hwc, Vec<LayerTime>)> {
+        let mut times = Vec::with_capacity(self.layers.len());
+        let (c3, c4) = self.run_with(image, Some(&mut times))?;
+        Ok((c3, c4, times))
+    }
+
+    fn run_with(&self, image: Hwc, mut times: Option<&mut Vec<LayerTime>>) -> Result<(Hwc, Hwc)> {
         ensure!(image.c == 3, "image has {} channels, expected 3", image.c);
         ensure!(
             image.data.len() == image.h * image.w * 3,
@@ -328,6 +652,7 @@ impl NativeC4 {
         let mut vals: Vec<Option<Hwc>> = (0..self.slots).map(|_| None).collect();
         vals[self.input] = Some(image);
         for (li, l) in self.layers.iter().enumerate() {
+            let start = std::time::Instant::now();
             let get = |s: usize| -> Result<&Hwc> {
                 vals[s]
                     .as_ref()
@@ -346,6 +671,28 @@ impl NativeC4 {
                     let (ho, wo, origin) = cv.geometry(x.h, x.w).context(l.name.clone())?;
                     let mut out = self.buffer(ho, wo, cv.cout);
                     cv.apply(x, &mut out, origin, l.clamp);
+                    out
+                }
+                Op::Block(b) => {
+                    let x = get(l.inputs[0])?;
+                    let cin = b.expand.as_ref().unwrap_or(&b.dw).conv.cin;
+                    ensure!(
+                        x.c == cin,
+                        "{}: {} channels in, expected {cin}",
+                        l.name,
+                        x.c
+                    );
+                    let (ho, wo, origin) = b.geometry(x.h, x.w).context(l.name.clone())?;
+                    let cout = b.project.conv.cout;
+                    ensure!(
+                        !b.residual || (ho, wo, cout) == (x.h, x.w, x.c),
+                        "{}: residual of {:?} onto {:?}",
+                        l.name,
+                        (x.h, x.w, x.c),
+                        (ho, wo, cout)
+                    );
+                    let mut out = self.buffer(ho, wo, cout);
+                    b.apply(x, &mut out, origin);
                     out
                 }
                 Op::Add => {
@@ -378,6 +725,13 @@ impl NativeC4 {
                     out
                 }
             };
+            if let Some(t) = times.as_deref_mut() {
+                t.push(LayerTime {
+                    name: l.name.clone(),
+                    kind: l.op.kind(),
+                    ms: start.elapsed().as_secs_f64() * 1e3,
+                });
+            }
             vals[l.output] = Some(out);
             for &s in &l.inputs {
                 if self.last_use[s] == li
@@ -429,6 +783,89 @@ impl NativeC4 {
             }
         }
     }
+}
+
+/// Each run of (1×1 expand →) depthwise → 1×1 project (→ Add of the block's input) whose
+/// intermediate outputs have no other reader becomes one [`Op::Block`]; `keep` are slots read
+/// from outside (c3, c4).
+fn fuse_blocks(layers: Vec<Layer>, keep: &[usize], slots: usize) -> Vec<Layer> {
+    let mut readers = vec![0usize; slots];
+    for l in &layers {
+        for &i in &l.inputs {
+            readers[i] += 1;
+        }
+    }
+    let private = |s: usize| readers[s] == 1 && !keep.contains(&s);
+    let pointwise = |l: &Layer| {
+        matches!(&l.op, Op::Conv(c) if c.kind == ConvKind::Dense && c.k == 1 && c.stride == 1
+            && matches!(c.pads, Pads::SameUpper | Pads::Explicit([0, 0, 0, 0])))
+    };
+    let depthwise = |l: &Layer| matches!(&l.op, Op::Conv(c) if c.kind == ConvKind::Depthwise);
+    // Whether `b` reads only `a`'s output, which nothing else reads.
+    let feeds = |a: &Layer, b: &Layer| b.inputs == [a.output] && private(a.output);
+    let mut ls: Vec<Option<Layer>> = layers.into_iter().map(Some).collect();
+    let mut out = Vec::with_capacity(ls.len());
+    let mut i = 0;
+    while i < ls.len() {
+        let at = |j: usize| ls.get(j).and_then(Option::as_ref);
+        let d = match (at(i), at(i + 1)) {
+            (Some(e), Some(d)) if pointwise(e) && depthwise(d) && feeds(e, d) => i + 1,
+            (Some(d), _) if depthwise(d) => i,
+            _ => {
+                out.extend(ls[i].take());
+                i += 1;
+                continue;
+            }
+        };
+        let (Some(dl), Some(pl)) = (at(d), at(d + 1)) else {
+            out.extend(ls[i].take());
+            i += 1;
+            continue;
+        };
+        if !(pointwise(pl) && feeds(dl, pl)) {
+            out.extend(ls[i].take());
+            i += 1;
+            continue;
+        }
+        let x = at(i).map_or(usize::MAX, |l| l.inputs[0]);
+        let residual = at(d + 2).is_some_and(|a| {
+            matches!(a.op, Op::Add)
+                && private(pl.output)
+                && (a.inputs == [pl.output, x] || a.inputs == [x, pl.output])
+        });
+        let last = d + 1 + usize::from(residual);
+        let taken: Vec<Layer> = (i..=last).filter_map(|j| ls[j].take()).collect();
+        let name = taken
+            .iter()
+            .map(|l| l.name.split(' ').next().unwrap_or(""))
+            .collect::<Vec<_>>()
+            .join("+");
+        let output = taken.last().map_or(usize::MAX, |l| l.output);
+        let mut stages = taken.into_iter().filter_map(|l| match l.op {
+            Op::Conv(conv) => Some(Stage {
+                conv,
+                clamp: l.clamp,
+            }),
+            _ => None,
+        });
+        let expand = if d > i { stages.next() } else { None };
+        if let (Some(dw), Some(project)) = (stages.next(), stages.next()) {
+            out.push(Layer {
+                name: format!("{name} (block)"),
+                op: Op::Block(Box::new(Block {
+                    expand,
+                    dw,
+                    project,
+                    residual,
+                })),
+                inputs: vec![x],
+                output,
+                clamp: None,
+            });
+        }
+        i = last + 1;
+    }
+    out
 }
 
 /// `img` at the top-left of a `pw`×`ph` channels-last image, `f` applied to each value, zeros
@@ -551,6 +988,9 @@ fn conv(node: &pb::NodeProto, inits: &HashMap<&str, &pb::TensorProto>) -> Result
                 }
             }
         }
+        let packed = pack16(&wr, kk, cout);
+        let mut bias16 = b.clone();
+        bias16.resize(cout.div_ceil(16) * 16, 0.0);
         Ok(Op::Conv(Conv {
             kind: ConvKind::Dense,
             k,
@@ -560,11 +1000,17 @@ fn conv(node: &pb::NodeProto, inits: &HashMap<&str, &pb::TensorProto>) -> Result
             w: wr,
             b,
             pads,
+            packed,
+            bias16,
         }))
     } else {
         ensure!(
             group == cout && cin_g == 1,
             "grouped convolution with {group} groups of {cin_g} inputs is not supported"
+        );
+        ensure!(
+            k <= MAX_K,
+            "depthwise kernel {k}×{k} (the native runner takes up to {MAX_K}×{MAX_K})"
         );
         let c = cout;
         let mut wr = vec![0f32; k * k * c];
@@ -582,6 +1028,8 @@ fn conv(node: &pb::NodeProto, inits: &HashMap<&str, &pb::TensorProto>) -> Result
             w: wr,
             b,
             pads,
+            packed: Vec::new(),
+            bias16: Vec::new(),
         }))
     }
 }
@@ -593,7 +1041,7 @@ fn block_rows(k: usize, n: usize) -> usize {
 }
 
 fn dense(cv: &Conv, x: &Hwc, out: &mut Hwc, (top, left): (usize, usize), clamp: Option<Clamp>) {
-    let (k, stride, w, b) = (cv.k, cv.stride, &cv.w, &cv.b);
+    let (k, stride) = (cv.k, cv.stride);
     let (cin, cout, wo) = (x.c, out.c, out.w);
     let kk = k * k * cin;
     let direct = k == 1 && stride == 1 && top == 0 && left == 0;
@@ -611,32 +1059,7 @@ fn dense(cv: &Conv, x: &Hwc, out: &mut Hwc, (top, left): (usize, usize), clamp: 
                 cols = im2col(x, p0, m, wo, k, stride, top, left);
                 &cols
             };
-            // SAFETY: lhs is m×kk row-major, w is kk×cout row-major, dst is m×cout row-major;
-            // all three slices have exactly those lengths.
-            unsafe {
-                gemm::gemm(
-                    m,
-                    cout,
-                    kk,
-                    dst.as_mut_ptr(),
-                    1,
-                    cout as isize,
-                    false,
-                    lhs.as_ptr(),
-                    1,
-                    kk as isize,
-                    w.as_ptr(),
-                    1,
-                    cout as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
-            epilogue(dst, b, clamp);
+            product(cv, lhs, dst, clamp, None);
         });
 }
 
@@ -675,65 +1098,96 @@ fn im2col(
     cols
 }
 
-fn epilogue(dst: &mut [f32], b: &[f32], clamp: Option<Clamp>) {
-    match clamp {
-        Some(Clamp { lo, hi }) => dst.chunks_exact_mut(b.len()).for_each(|px| {
-            for (v, &bb) in px.iter_mut().zip(b) {
-                *v = (*v + bb).clamp(lo, hi);
-            }
-        }),
+fn epilogue(dst: &mut [f32], b: &[f32], clamp: Option<Clamp>, res: Option<&[f32]>) {
+    let (lo, hi) = clamp.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi));
+    match res {
+        Some(r) => dst
+            .chunks_exact_mut(b.len())
+            .zip(r.chunks_exact(b.len()))
+            .for_each(|(px, r)| {
+                for ((v, &bb), &r) in px.iter_mut().zip(b).zip(r) {
+                    *v = (*v + bb).clamp(lo, hi) + r;
+                }
+            }),
         None => dst.chunks_exact_mut(b.len()).for_each(|px| {
             for (v, &bb) in px.iter_mut().zip(b) {
-                *v += bb;
+                *v = (*v + bb).clamp(lo, hi);
             }
         }),
     }
 }
 
 fn depthwise(cv: &Conv, x: &Hwc, out: &mut Hwc, (top, left): (usize, usize), clamp: Option<Clamp>) {
-    let (k, stride, w, b) = (cv.k, cv.stride, &cv.w, &cv.b);
-    let (c, wo) = (x.c, out.w);
-    let (lo, hi) = clamp.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi));
+    let (k, stride, c) = (cv.k, cv.stride, x.c);
     out.data
-        .par_chunks_mut(wo * c)
+        .par_chunks_mut(out.w * c)
         .enumerate()
         .for_each(|(oy, row)| {
-            let ky0 = top.saturating_sub(oy * stride);
-            let ky1 = (x.h + top).saturating_sub(oy * stride).min(k);
-            let args = DwRow {
-                x,
-                row_base: oy * stride,
-                top,
-                left,
-                k,
-                stride,
-                ky: (ky0, ky1),
-                w,
-                b,
-                lo,
-                hi,
-            };
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                // SAFETY: the features were just detected.
-                unsafe { dw_row_avx2(&args, row) };
-                return;
+            let (ky0, ky1) = taps(oy * stride, top, x.h, k);
+            let mut rows: [&[f32]; MAX_K] = [&[]; MAX_K];
+            for ky in ky0..ky1 {
+                let iy = oy * stride + ky - top;
+                rows[ky - ky0] = &x.data[iy * x.w * c..(iy + 1) * x.w * c];
             }
-            // Without FMA hardware `mul_add` is a slow libm call: multiply, then add.
-            dw_row::<{ cfg!(target_arch = "aarch64") }>(&args, row);
+            dw_one_row(cv, &rows[..ky1 - ky0], ky0, x.w, left, clamp, row);
         });
 }
 
+/// Largest kernel the depthwise row kernels take (EfficientNet-Lite uses 3 and 5).
+const MAX_K: usize = 7;
+
+/// The kernel taps `ky0..ky1` that fall inside `0..size` for an output whose first tap is at
+/// `base - pad`.
+fn taps(base: usize, pad: usize, size: usize, k: usize) -> (usize, usize) {
+    let t0 = pad.saturating_sub(base);
+    let t1 = (size + pad).saturating_sub(base).min(k);
+    (t0, t1.max(t0))
+}
+
+/// One depthwise output row from the input rows under taps `ky0..ky0 + rows.len()`.
+fn dw_one_row(
+    cv: &Conv,
+    rows: &[&[f32]],
+    ky0: usize,
+    xw: usize,
+    left: usize,
+    clamp: Option<Clamp>,
+    out: &mut [f32],
+) {
+    let (lo, hi) = clamp.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi));
+    let args = DwRow {
+        rows,
+        ky0,
+        xw,
+        c: cv.cin,
+        left,
+        k: cv.k,
+        stride: cv.stride,
+        w: &cv.w,
+        b: &cv.b,
+        lo,
+        hi,
+    };
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the features were just detected.
+        unsafe { dw_row_avx2(&args, out) };
+        return;
+    }
+    // Without FMA hardware `mul_add` is a slow libm call: multiply, then add.
+    dw_row::<{ cfg!(target_arch = "aarch64") }, false>(&args, out);
+}
+
 struct DwRow<'a> {
-    x: &'a Hwc,
-    row_base: usize,
-    top: usize,
+    /// Input rows under taps `ky0..ky0 + rows.len()` (rows in the padding are left out), each
+    /// `xw × c` values.
+    rows: &'a [&'a [f32]],
+    ky0: usize,
+    xw: usize,
+    c: usize,
     left: usize,
     k: usize,
     stride: usize,
-    ky: (usize, usize),
     w: &'a [f32],
     b: &'a [f32],
     lo: f32,
@@ -744,7 +1198,7 @@ struct DwRow<'a> {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn dw_row_avx2(a: &DwRow, row: &mut [f32]) {
-    dw_row::<true>(a, row)
+    dw_row::<true, true>(a, row)
 }
 
 #[inline(always)]
@@ -756,25 +1210,36 @@ fn madd<const FMA: bool>(x: f32, w: f32, acc: f32) -> f32 {
 /// (32 channels = 4 AVX vectors, so 4 independent FMA chains hide the FMA latency; one chain of
 /// 8 ran at a quarter of the speed), then bias and clamp; 16/8/1-wide blocks take the rest.
 #[inline(always)]
-fn dw_row<const FMA: bool>(a: &DwRow, row: &mut [f32]) {
-    let c = a.x.c;
+fn dw_row<const FMA: bool, const AVX2: bool>(a: &DwRow, row: &mut [f32]) {
+    let c = a.c;
     let wo = row.len() / c;
+    assert!(
+        a.rows.iter().all(|r| r.len() == a.xw * c) && a.w.len() == a.k * a.k * c && a.b.len() == c,
+        "depthwise row: input rows, weights or bias of the wrong length"
+    );
     // Pixels whose taps all fall inside the row: these go 4 at a time, sharing each weight load.
     let first = a.left.div_ceil(a.stride);
-    let last = (a.x.w + a.left).checked_sub(a.k).map(|v| v / a.stride); // inclusive
+    let last = (a.xw + a.left).checked_sub(a.k).map(|v| v / a.stride); // inclusive
     let mut ox = 0;
     while ox < wo {
         if c.is_multiple_of(16) && ox >= first && last.is_some_and(|l| ox + 3 <= l) {
+            let quad = &mut row[ox * c..(ox + 4) * c];
             for ch in (0..c).step_by(16) {
-                dw_quad::<FMA>(a, ox, ch, &mut row[ox * c..(ox + 4) * c]);
+                #[cfg(target_arch = "x86_64")]
+                if AVX2 {
+                    // SAFETY: AVX2 and FMA were detected by the caller; the four pixels'
+                    // taps are inside the rows (`first..=last`), and the lengths were checked
+                    // above.
+                    unsafe { dw_quad_avx2(a, ox, ch, quad) };
+                    continue;
+                }
+                dw_quad::<FMA>(a, ox, ch, quad);
             }
             ox += 4;
             continue;
         }
         let px = &mut row[ox * c..(ox + 1) * c];
-        let kx0 = a.left.saturating_sub(ox * a.stride);
-        let kx1 = (a.x.w + a.left).saturating_sub(ox * a.stride).min(a.k);
-        let taps = (kx0, kx1);
+        let taps = taps(ox * a.stride, a.left, a.xw, a.k);
         let mut ch = 0;
         while ch + 32 <= c {
             dw_block::<FMA, 32>(a, ox, taps, ch, &mut px[ch..ch + 32]);
@@ -801,18 +1266,17 @@ fn dw_row<const FMA: bool>(a: &DwRow, row: &mut [f32]) {
 /// c4 cut, alternating runs; no change on one thread).
 #[inline(always)]
 fn dw_quad<const FMA: bool>(a: &DwRow, ox: usize, ch: usize, out: &mut [f32]) {
-    let (c, xw, k) = (a.x.c, a.x.w, a.k);
+    let (c, k) = (a.c, a.k);
     let bias: &[f32; 16] = a.b[ch..ch + 16].try_into().unwrap_or(&[0.0; 16]);
     let mut acc = [*bias; 4];
-    for ky in a.ky.0..a.ky.1 {
-        let iy = a.row_base + ky - a.top;
+    for (j, src) in a.rows.iter().enumerate() {
+        let ky = a.ky0 + j;
         for kx in 0..k {
             let t = (ky * k + kx) * c + ch;
             let ws: &[f32; 16] = a.w[t..t + 16].try_into().unwrap_or(&[0.0; 16]);
             for (p, acc) in acc.iter_mut().enumerate() {
-                let ix = (ox + p) * a.stride + kx - a.left;
-                let s = (iy * xw + ix) * c + ch;
-                let xs: &[f32; 16] = a.x.data[s..s + 16].try_into().unwrap_or(&[0.0; 16]);
+                let s = ((ox + p) * a.stride + kx - a.left) * c + ch;
+                let xs: &[f32; 16] = src[s..s + 16].try_into().unwrap_or(&[0.0; 16]);
                 for l in 0..16 {
                     acc[l] = madd::<FMA>(xs[l], ws[l], acc[l]);
                 }
@@ -826,6 +1290,43 @@ fn dw_quad<const FMA: bool>(a: &DwRow, ox: usize, ch: usize, out: &mut [f32]) {
     }
 }
 
+/// [`dw_quad`] in AVX2 intrinsics: the portable form, auto-vectorised, spilled its eight
+/// accumulators to the stack and kept a bounds check per load.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dw_quad_avx2(a: &DwRow, ox: usize, ch: usize, out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let (c, k, st) = (a.c, a.k, a.stride);
+    debug_assert!(ch + 16 <= c && out.len() >= 4 * c && ox * st >= a.left);
+    debug_assert!(((ox + 3) * st + k - a.left) * c <= a.xw * c);
+    // SAFETY (whole body): the caller guarantees every offset below is inside its slice.
+    unsafe {
+        let b = a.b.as_ptr().add(ch);
+        let mut acc = [[_mm256_loadu_ps(b), _mm256_loadu_ps(b.add(8))]; 4];
+        for (j, src) in a.rows.iter().enumerate() {
+            let w = a.w.as_ptr().add((a.ky0 + j) * k * c + ch);
+            let x = src.as_ptr().add((ox * st - a.left) * c + ch);
+            for kx in 0..k {
+                let (w0, w1) = (
+                    _mm256_loadu_ps(w.add(kx * c)),
+                    _mm256_loadu_ps(w.add(kx * c + 8)),
+                );
+                for (p, acc) in acc.iter_mut().enumerate() {
+                    let xp = x.add((p * st + kx) * c);
+                    acc[0] = _mm256_fmadd_ps(_mm256_loadu_ps(xp), w0, acc[0]);
+                    acc[1] = _mm256_fmadd_ps(_mm256_loadu_ps(xp.add(8)), w1, acc[1]);
+                }
+            }
+        }
+        let (lo, hi) = (_mm256_set1_ps(a.lo), _mm256_set1_ps(a.hi));
+        for (p, acc) in acc.iter().enumerate() {
+            let o = out.as_mut_ptr().add(p * c + ch);
+            _mm256_storeu_ps(o, _mm256_min_ps(_mm256_max_ps(acc[0], lo), hi));
+            _mm256_storeu_ps(o.add(8), _mm256_min_ps(_mm256_max_ps(acc[1], lo), hi));
+        }
+    }
+}
+
 #[inline(always)]
 fn dw_block<const FMA: bool, const N: usize>(
     a: &DwRow,
@@ -834,16 +1335,15 @@ fn dw_block<const FMA: bool, const N: usize>(
     ch: usize,
     out: &mut [f32],
 ) {
-    let (c, xw, k) = (a.x.c, a.x.w, a.k);
+    let (c, k) = (a.c, a.k);
     let mut acc = [0f32; N];
     acc.copy_from_slice(&a.b[ch..ch + N]);
-    for ky in a.ky.0..a.ky.1 {
-        let iy = a.row_base + ky - a.top;
+    for (j, src) in a.rows.iter().enumerate() {
+        let ky = a.ky0 + j;
         for kx in kx0..kx1 {
-            let ix = ox * a.stride + kx - a.left;
-            let s = (iy * xw + ix) * c + ch;
+            let s = (ox * a.stride + kx - a.left) * c + ch;
             let t = (ky * k + kx) * c + ch;
-            let xs: &[f32; N] = a.x.data[s..s + N].try_into().unwrap_or(&[0.0; N]);
+            let xs: &[f32; N] = src[s..s + N].try_into().unwrap_or(&[0.0; N]);
             let ws: &[f32; N] = a.w[t..t + N].try_into().unwrap_or(&[0.0; N]);
             for l in 0..N {
                 acc[l] = madd::<FMA>(xs[l], ws[l], acc[l]);
@@ -1006,6 +1506,90 @@ mod tests {
                                     );
                                 }
                             }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn stage(k: usize, stride: usize, cin: usize, cout: usize, seed: u64) -> Stage {
+        let groups = if k == 1 { 1 } else { cin };
+        let wt = random(1, 1, cout * (cin / groups) * k * k, seed).data;
+        let b = random(1, 1, cout, seed + 1).data;
+        let (tw, tb) = (
+            tensor("w", &[cout, cin / groups, k, k], &wt),
+            tensor("b", &[cout], &b),
+        );
+        let inits = HashMap::from([("w", &tw), ("b", &tb)]);
+        let Ok(Op::Conv(conv)) = conv(&node(k, stride, groups, None), &inits) else {
+            panic!("conv node did not parse");
+        };
+        Stage {
+            conv,
+            clamp: Some(Clamp { lo: 0.0, hi: 6.0 }),
+        }
+    }
+
+    /// A fused block row by row equals its layers run one at a time (each checked against the
+    /// direct sum above), across chunk boundaries (3 threads: the ring restarts per chunk), with
+    /// and without the expand conv and the residual, strides 1 and 2, kernels 3 and 5.
+    #[test]
+    fn blocks_match_their_layers() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        let mut seed = 50_000;
+        for &(h, w) in &[(7usize, 9usize), (30, 21), (41, 16)] {
+            for &k in &[3usize, 5] {
+                for &stride in &[1usize, 2] {
+                    for expand in [false, true] {
+                        seed += 10;
+                        let (cin, ce, cout) = if expand { (16, 48, 16) } else { (32, 32, 24) };
+                        let residual = stride == 1 && cin == cout;
+                        let mut project = stage(1, 1, ce, cout, seed + 2);
+                        project.clamp = None;
+                        let b = Block {
+                            expand: expand.then(|| stage(1, 1, cin, ce, seed)),
+                            dw: stage(k, stride, ce, ce, seed + 1),
+                            project,
+                            residual,
+                        };
+                        let x = random(h, w, cin, seed + 3);
+                        // Layer by layer.
+                        let run = |st: &Stage, x: &Hwc| {
+                            let (ho, wo, origin) = st.conv.geometry(x.h, x.w).unwrap();
+                            let mut o = Hwc {
+                                h: ho,
+                                w: wo,
+                                c: st.conv.cout,
+                                data: vec![f32::NAN; ho * wo * st.conv.cout],
+                            };
+                            st.conv.apply(x, &mut o, origin, st.clamp);
+                            o
+                        };
+                        let e = b.expand.as_ref().map(|st| run(st, &x));
+                        let mut want = run(&b.project, &run(&b.dw, e.as_ref().unwrap_or(&x)));
+                        if residual {
+                            for (v, r) in want.data.iter_mut().zip(&x.data) {
+                                *v += r;
+                            }
+                        }
+                        let (ho, wo, origin) = b.geometry(h, w).unwrap();
+                        let mut got = Hwc {
+                            h: ho,
+                            w: wo,
+                            c: cout,
+                            data: vec![f32::NAN; ho * wo * cout],
+                        };
+                        pool.install(|| b.apply(&x, &mut got, origin));
+                        for (i, (&g, &v)) in got.data.iter().zip(&want.data).enumerate() {
+                            assert!(
+                                (g - v).abs() <= 1e-4 * (1.0 + v.abs()),
+                                "{h}x{w} k{k} s{stride} expand {expand}: value {i} is {g}, \
+                                 layer by layer {v}"
+                            );
                         }
                     }
                 }
