@@ -231,10 +231,7 @@ fn product(cv: &Conv, lhs: &[f32], dst: &mut [f32], clamp: Option<Clamp>, res: O
         dst.len()
     );
     #[cfg(target_arch = "x86_64")]
-    if !cv.packed.is_empty()
-        && std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("fma")
-    {
+    if !cv.packed.is_empty() && avx2_fma() {
         let (lo, hi) = clamp.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi));
         // SAFETY: the features were just detected; the lengths were checked above and
         // `packed` was built for this `kk`×`n`.
@@ -1133,6 +1130,20 @@ fn depthwise(cv: &Conv, x: &Hwc, out: &mut Hwc, (top, left): (usize, usize), cla
         });
 }
 
+/// Tests set this to run the portable kernels (the ones other targets use) on an AVX2 machine.
+#[cfg(test)]
+static PORTABLE_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Whether the AVX2+FMA kernels may run.
+#[cfg(target_arch = "x86_64")]
+fn avx2_fma() -> bool {
+    #[cfg(test)]
+    if PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed) {
+        return false;
+    }
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+}
+
 /// Largest kernel the depthwise row kernels take (EfficientNet-Lite uses 3 and 5).
 const MAX_K: usize = 7;
 
@@ -1169,7 +1180,7 @@ fn dw_one_row(
         hi,
     };
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+    if avx2_fma() {
         // SAFETY: the features were just detected.
         unsafe { dw_row_avx2(&args, out) };
         return;
@@ -1451,11 +1462,31 @@ mod tests {
         }
     }
 
+    /// Both kernel sets: the AVX2 ones (where the CPU has them) and the portable ones.
+    fn both_paths(test: impl Fn()) {
+        static SERIAL: Mutex<()> = Mutex::new(());
+        let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+        for portable in [false, true] {
+            PORTABLE_ONLY.store(portable, std::sync::atomic::Ordering::Relaxed);
+            test();
+        }
+        PORTABLE_ONLY.store(false, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    #[test]
+    fn convolutions_match_the_direct_sum() {
+        both_paths(convolutions_match_the_direct_sum_once);
+    }
+
+    #[test]
+    fn blocks_match_their_layers() {
+        both_paths(blocks_match_their_layers_once);
+    }
+
     /// Every kernel path (group-1 with and without im2col, depthwise per-pixel and 4-pixel
     /// blocks, 32/16/8/1-wide channel blocks) against the direct sum, at odd sizes, with TF-SAME
     /// and explicit asymmetric padding, strides 1 and 2, with and without the ReLU6 clamp.
-    #[test]
-    fn convolutions_match_the_direct_sum() {
+    fn convolutions_match_the_direct_sum_once() {
         let mut seed = 0;
         for &(h, w) in &[(7usize, 9usize), (12, 17), (5, 4)] {
             for &k in &[1usize, 3, 5] {
@@ -1534,8 +1565,7 @@ mod tests {
     /// A fused block row by row equals its layers run one at a time (each checked against the
     /// direct sum above), across chunk boundaries (3 threads: the ring restarts per chunk), with
     /// and without the expand conv and the residual, strides 1 and 2, kernels 3 and 5.
-    #[test]
-    fn blocks_match_their_layers() {
+    fn blocks_match_their_layers_once() {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(3)
             .build()

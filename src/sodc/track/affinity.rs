@@ -70,8 +70,11 @@ impl Affinity {
             .zip(sim.par_chunks_mut(gw * k))
             .enumerate()
             .for_each_init(
-                || vec![0f32; win * gw],
-                |acc, (y, (src_row, sim_row))| {
+                || (vec![0f32; win * gw], vec![0f32; gw]),
+                |(acc, thr), (y, (src_row, sim_row))| {
+                    // Each target cell's k-th best similarity so far (`sim_row[x * k + k - 1]`),
+                    // contiguous so candidates are screened 8 at a time.
+                    thr.fill(f32::NEG_INFINITY);
                     for (slot, m) in m_rows.iter().enumerate() {
                         for dy in -r..=r {
                             let yy = y as isize + dy;
@@ -91,18 +94,25 @@ impl Affinity {
                             for (di, dx) in (-r..=r).enumerate() {
                                 let (x0, x1) = valid_range(gw, dx);
                                 let a = &acc[di * gw..(di + 1) * gw];
-                                for x in x0..x1 {
-                                    let s = a[x];
-                                    let row = &mut sim_row[x * k..(x + 1) * k];
-                                    if s > row[k - 1] {
-                                        let cell = yy * gw + (x as isize + dx) as usize;
+                                let mut x = x0;
+                                while x < x1 {
+                                    let mut hits = beats(&a[x..x1], &thr[x..x1]);
+                                    // Set bits in ascending order: the same insertion order as
+                                    // a plain loop over x, so the same top-k.
+                                    while hits != 0 {
+                                        let xi = x + hits.trailing_zeros() as usize;
+                                        hits &= hits - 1;
+                                        let row = &mut sim_row[xi * k..(xi + 1) * k];
+                                        let cell = yy * gw + (xi as isize + dx) as usize;
                                         insert(
                                             row,
-                                            &mut src_row[x * k..(x + 1) * k],
-                                            s,
+                                            &mut src_row[xi * k..(xi + 1) * k],
+                                            a[xi],
                                             (slot * n + cell) as u32,
                                         );
+                                        thr[xi] = row[k - 1];
                                     }
+                                    x += 8;
                                 }
                             }
                         }
@@ -358,6 +368,23 @@ unsafe fn block_avx(
         }
     }
     out
+}
+
+/// Bit `i` set where `a[i] > thr[i]`, for the first 8 (or fewer) values. Most candidates lose
+/// to their cell's k-th best; a fixed 8-wide compare lets LLVM do them with one vector compare
+/// and a mask instead of a branch per cell (the branchy scalar loop was a quarter of the fine
+/// affinity's time).
+#[inline(always)]
+fn beats(a: &[f32], thr: &[f32]) -> u32 {
+    match (a.first_chunk::<8>(), thr.first_chunk::<8>()) {
+        (Some(a), Some(t)) => (0..8).fold(0, |m, i| m | (u32::from(a[i] > t[i]) << i)),
+        _ => a
+            .iter()
+            .zip(thr)
+            .take(8)
+            .enumerate()
+            .fold(0, |m, (i, (a, t))| m | (u32::from(a > t) << i)),
+    }
 }
 
 /// Insert `(s, id)` into a row kept sorted by descending `s` (its last entry drops out).
