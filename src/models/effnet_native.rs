@@ -51,6 +51,13 @@ struct Clamp {
     hi: f32,
 }
 
+impl Clamp {
+    /// The bounds the kernels apply: none is (−∞, ∞).
+    fn bounds(c: Option<Clamp>) -> (f32, f32) {
+        c.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi))
+    }
+}
+
 #[derive(Debug)]
 enum Op {
     Conv(Conv),
@@ -153,9 +160,10 @@ impl Block {
     }
 
     fn apply(&self, x: &Hwc, out: &mut Hwc, (top, left): (usize, usize)) {
-        let (dw, proj) = (&self.dw.conv, &self.project.conv);
+        let dw = &self.dw.conv;
         let (k, stride, ce) = (dw.k, dw.stride, dw.cin);
         let (xw, cin, wo, cout) = (x.w, x.c, out.w, out.c);
+        debug_assert_eq!(self.project.conv.cout, cout);
         // Each chunk of output rows recomputes the `k - stride` expanded rows it shares with
         // the chunk above, so a few chunks per thread: enough to balance a noisy machine.
         let chunks = (rayon::current_num_threads() * 2)
@@ -176,29 +184,24 @@ impl Block {
                     for (r, drow) in dst.chunks_exact_mut(wo * cout).enumerate() {
                         let oy = ci * rows_per + r;
                         let (ky0, ky1) = taps(oy * stride, top, x.h, k);
-                        let mut rows: [&[f32]; MAX_K] = [&[]; MAX_K];
-                        if let Some(e) = &self.expand {
-                            for ky in ky0..ky1 {
-                                let iy = oy * stride + ky - top;
-                                if held[iy % k] != iy {
-                                    let slot = &mut ring[iy % k * xw * ce..][..xw * ce];
-                                    pointwise(e, &x.data[iy * xw * cin..][..xw * cin], slot, None);
-                                    held[iy % k] = iy;
+                        let iys = oy * stride + ky0 - top..oy * stride + ky1 - top;
+                        let rows = match &self.expand {
+                            Some(e) => {
+                                for iy in iys.clone() {
+                                    if held[iy % k] != iy {
+                                        let slot = &mut ring[iy % k * xw * ce..][..xw * ce];
+                                        let src = &x.data[iy * xw * cin..][..xw * cin];
+                                        pointwise(e, src, slot, None);
+                                        held[iy % k] = iy;
+                                    }
                                 }
+                                tap_rows(ring, xw * ce, iys, |iy| iy % k)
                             }
-                            for ky in ky0..ky1 {
-                                let iy = oy * stride + ky - top;
-                                rows[ky - ky0] = &ring[iy % k * xw * ce..][..xw * ce];
-                            }
-                        } else {
-                            for ky in ky0..ky1 {
-                                let iy = oy * stride + ky - top;
-                                rows[ky - ky0] = &x.data[iy * xw * ce..][..xw * ce];
-                            }
-                        }
+                            // Without an expand conv the block's input is the depthwise input.
+                            None => tap_rows(&x.data, xw * ce, iys, |iy| iy),
+                        };
                         dw_one_row(dw, &rows[..ky1 - ky0], ky0, xw, left, self.dw.clamp, dwrow);
                         let res = self.residual.then(|| &x.data[oy * xw * cin..][..xw * cin]);
-                        debug_assert_eq!(proj.cout, cout);
                         pointwise(&self.project, dwrow, drow, res);
                     }
                 })
@@ -232,10 +235,10 @@ fn product(cv: &Conv, lhs: &[f32], dst: &mut [f32], clamp: Option<Clamp>, res: O
     );
     #[cfg(target_arch = "x86_64")]
     if !cv.packed.is_empty() && avx2_fma() {
-        let (lo, hi) = clamp.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi));
         // SAFETY: the features were just detected; the lengths were checked above and
         // `packed` was built for this `kk`×`n`.
-        unsafe { packed_avx2(m, kk, n, lhs, &cv.packed, &cv.bias16, (lo, hi), res, dst) };
+        let bounds = Clamp::bounds(clamp);
+        unsafe { packed_avx2(m, kk, n, lhs, &cv.packed, &cv.bias16, bounds, res, dst) };
         return;
     }
     matmul(m, n, kk, lhs, &cv.w, dst);
@@ -244,9 +247,9 @@ fn product(cv: &Conv, lhs: &[f32], dst: &mut [f32], clamp: Option<Clamp>, res: O
 
 /// Weights `[kk][n]` regrouped in panels of 16 output channels, `[n / 16][kk][16]` (the last
 /// panel zero-padded), so [`packed_avx2`] reads each panel as one contiguous stream. Empty when
-/// `n` is not a multiple of 8 (the kernel stores 8 or 16 lanes).
+/// `n` is not a multiple of 8 (the kernel stores 8 or 16 lanes) and off x86-64 (no such kernel).
 fn pack16(w: &[f32], kk: usize, n: usize) -> Vec<f32> {
-    if !n.is_multiple_of(8) {
+    if !cfg!(target_arch = "x86_64") || !n.is_multiple_of(8) {
         return Vec::new();
     }
     let panels = n.div_ceil(16);
@@ -649,7 +652,7 @@ impl NativeC4 {
         let mut vals: Vec<Option<Hwc>> = (0..self.slots).map(|_| None).collect();
         vals[self.input] = Some(image);
         for (li, l) in self.layers.iter().enumerate() {
-            let start = std::time::Instant::now();
+            let start = times.is_some().then(std::time::Instant::now);
             let get = |s: usize| -> Result<&Hwc> {
                 vals[s]
                     .as_ref()
@@ -722,7 +725,7 @@ impl NativeC4 {
                     out
                 }
             };
-            if let Some(t) = times.as_deref_mut() {
+            if let (Some(t), Some(start)) = (times.as_deref_mut(), start) {
                 t.push(LayerTime {
                     name: l.name.clone(),
                     kind: l.op.kind(),
@@ -805,31 +808,30 @@ fn fuse_blocks(layers: Vec<Layer>, keep: &[usize], slots: usize) -> Vec<Layer> {
     let mut i = 0;
     while i < ls.len() {
         let at = |j: usize| ls.get(j).and_then(Option::as_ref);
-        let d = match (at(i), at(i + 1)) {
-            (Some(e), Some(d)) if pointwise(e) && depthwise(d) && feeds(e, d) => i + 1,
-            (Some(d), _) if depthwise(d) => i,
-            _ => {
-                out.extend(ls[i].take());
-                i += 1;
-                continue;
+        // The block starting at layer `i`, if any: its depthwise layer, input slot, residual.
+        let found = (|| {
+            let d = match (at(i)?, at(i + 1)) {
+                (e, Some(d)) if pointwise(e) && depthwise(d) && feeds(e, d) => i + 1,
+                (d, _) if depthwise(d) => i,
+                _ => return None,
+            };
+            let (dl, pl) = (at(d)?, at(d + 1)?);
+            if !(pointwise(pl) && feeds(dl, pl)) {
+                return None;
             }
-        };
-        let (Some(dl), Some(pl)) = (at(d), at(d + 1)) else {
+            let x = at(i)?.inputs[0];
+            let residual = at(d + 2).is_some_and(|a| {
+                matches!(a.op, Op::Add)
+                    && private(pl.output)
+                    && (a.inputs == [pl.output, x] || a.inputs == [x, pl.output])
+            });
+            Some((d, x, residual))
+        })();
+        let Some((d, x, residual)) = found else {
             out.extend(ls[i].take());
             i += 1;
             continue;
         };
-        if !(pointwise(pl) && feeds(dl, pl)) {
-            out.extend(ls[i].take());
-            i += 1;
-            continue;
-        }
-        let x = at(i).map_or(usize::MAX, |l| l.inputs[0]);
-        let residual = at(d + 2).is_some_and(|a| {
-            matches!(a.op, Op::Add)
-                && private(pl.output)
-                && (a.inputs == [pl.output, x] || a.inputs == [x, pl.output])
-        });
         let last = d + 1 + usize::from(residual);
         let taken: Vec<Layer> = (i..=last).filter_map(|j| ls[j].take()).collect();
         let name = taken
@@ -1096,7 +1098,7 @@ fn im2col(
 }
 
 fn epilogue(dst: &mut [f32], b: &[f32], clamp: Option<Clamp>, res: Option<&[f32]>) {
-    let (lo, hi) = clamp.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi));
+    let (lo, hi) = Clamp::bounds(clamp);
     match res {
         Some(r) => dst
             .chunks_exact_mut(b.len())
@@ -1121,11 +1123,8 @@ fn depthwise(cv: &Conv, x: &Hwc, out: &mut Hwc, (top, left): (usize, usize), cla
         .enumerate()
         .for_each(|(oy, row)| {
             let (ky0, ky1) = taps(oy * stride, top, x.h, k);
-            let mut rows: [&[f32]; MAX_K] = [&[]; MAX_K];
-            for ky in ky0..ky1 {
-                let iy = oy * stride + ky - top;
-                rows[ky - ky0] = &x.data[iy * x.w * c..(iy + 1) * x.w * c];
-            }
+            let iys = oy * stride + ky0 - top..oy * stride + ky1 - top;
+            let rows = tap_rows(&x.data, x.w * c, iys, |iy| iy);
             dw_one_row(cv, &rows[..ky1 - ky0], ky0, x.w, left, clamp, row);
         });
 }
@@ -1155,6 +1154,21 @@ fn taps(base: usize, pad: usize, size: usize, k: usize) -> (usize, usize) {
     (t0, t1.max(t0))
 }
 
+/// Input rows `iys` (at most [`MAX_K`]) as slices of `row_len` values, row `iy` stored at
+/// `src[slot(iy) * row_len..]`: the `rows` a [`DwRow`] reads.
+fn tap_rows(
+    src: &[f32],
+    row_len: usize,
+    iys: std::ops::Range<usize>,
+    slot: impl Fn(usize) -> usize,
+) -> [&[f32]; MAX_K] {
+    let mut rows: [&[f32]; MAX_K] = [&[]; MAX_K];
+    for (r, iy) in rows.iter_mut().zip(iys) {
+        *r = &src[slot(iy) * row_len..][..row_len];
+    }
+    rows
+}
+
 /// One depthwise output row from the input rows under taps `ky0..ky0 + rows.len()`.
 fn dw_one_row(
     cv: &Conv,
@@ -1165,7 +1179,7 @@ fn dw_one_row(
     clamp: Option<Clamp>,
     out: &mut [f32],
 ) {
-    let (lo, hi) = clamp.map_or((f32::NEG_INFINITY, f32::INFINITY), |c| (c.lo, c.hi));
+    let (lo, hi) = Clamp::bounds(clamp);
     let args = DwRow {
         rows,
         ky0,
