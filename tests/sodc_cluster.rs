@@ -423,3 +423,56 @@ fn a_group_of_trackers_lost_early_joins_its_object_and_keeps_its_frames() {
             .all(|i| i.bbox == if i.label == 0 { a } else { b })
     );
 }
+
+#[test]
+fn one_object_tracked_at_two_extents_is_one_object_but_a_spread_tracker_is_not_merged() {
+    let (w, h) = (320u32, 240u32);
+    let with_mask =
+        |id: u32, seed: u32, f: fn(u32) -> BBox| masked_track(id, seed, 0..40, (w, h), f);
+    // Object A's outline, and the same object with the fingers that hold it: every 4th frame
+    // the two agree (IoU > 0.6, one step-3a cluster), otherwise the wide box holds the tight one
+    // at IoU 0.5.
+    let tight: fn(u32) -> BBox = |_| BBox::new(40.0, 40.0, 100.0, 100.0);
+    let wide: fn(u32) -> BBox = |t| {
+        if t % 4 == 0 {
+            BBox::new(40.0, 40.0, 110.0, 100.0)
+        } else {
+            BBox::new(40.0, 40.0, 160.0, 100.0)
+        }
+    };
+    // Object B, and a tracker spread from B over its neighbour C: it holds B's box in every
+    // frame but never matches it.
+    let b: fn(u32) -> BBox = |_| BBox::new(200.0, 120.0, 240.0, 180.0);
+    let c: fn(u32) -> BBox = |_| BBox::new(240.0, 120.0, 280.0, 180.0);
+    let spread: fn(u32) -> BBox = |_| BBox::new(200.0, 120.0, 280.0, 180.0);
+    let mut tracks: Vec<Track> = Vec::new();
+    for (k, f) in [tight, wide, b, c, spread].into_iter().enumerate() {
+        let k = k as u32;
+        tracks.extend((0..3).map(|i| with_mask(3 * k + i, 2 + 3 * k + i, f)));
+    }
+    let set = TrackSet::new(small_video(40, w, h), "two extents", tracks);
+    let apart = cluster(
+        &set,
+        &ClusterParams {
+            nested_share: 1.1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(apart.objects.len(), 5, "{:?}", apart.objects);
+    let c = cluster(&set, &ClusterParams::default()).unwrap();
+    assert_eq!(c.objects.len(), 4, "{:?}", c.objects);
+    let a = &c.objects[0];
+    assert_eq!((a.units.len(), a.parts.len()), (6, 2));
+    assert!(c.objects[1..].iter().all(|o| o.parts.is_empty()));
+    // Both parts are unanimous; the tie goes to the cluster with the smaller label, and in the
+    // frames where the extents differ every item is one of the two boxes, never a blend.
+    let asm = assemble(&set, &c, &AssembleParams::default()).unwrap();
+    let items: Vec<_> = asm.items.iter().filter(|i| i.label == 0).collect();
+    assert_eq!(items.len(), 40);
+    assert!(
+        items
+            .iter()
+            .all(|i| i.bbox == tight(i.frame) || i.bbox == wide(i.frame))
+    );
+}

@@ -69,6 +69,9 @@ pub struct Backbone {
     plans: Mutex<HashMap<(usize, usize, Cut), Plan>>,
     /// The c3/c4 cut run natively (built on first use; any input size).
     native: OnceLock<NativeC4>,
+    /// Held while `native` is built, so threads that all ask first (training's feature workers)
+    /// parse the model once, not once each.
+    native_init: Mutex<()>,
 }
 
 impl Backbone {
@@ -86,6 +89,7 @@ impl Backbone {
             path: path.to_path_buf(),
             plans: Mutex::new(HashMap::new()),
             native: OnceLock::new(),
+            native_init: Mutex::new(()),
         })
     }
 
@@ -137,13 +141,18 @@ impl Backbone {
     }
 
     fn native(&self) -> Result<&NativeC4> {
-        Ok(match self.native.get() {
-            Some(n) => n,
-            None => {
-                let n = NativeC4::from_file(&self.path)?;
-                self.native.get_or_init(|| n)
-            }
-        })
+        if let Some(n) = self.native.get() {
+            return Ok(n);
+        }
+        let _building = self
+            .native_init
+            .lock()
+            .map_err(|_| anyhow::anyhow!("backbone native-runner lock poisoned"))?;
+        if let Some(n) = self.native.get() {
+            return Ok(n);
+        }
+        let n = NativeC4::from_file(&self.path)?;
+        Ok(self.native.get_or_init(|| n))
     }
 
     /// [`Self::features_c4`] computed by tract: the reference the native path is tested and

@@ -6,7 +6,7 @@ use imageproc::region_labelling::{Connectivity, connected_components};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::cluster::Clustering;
+use super::cluster::{Clustering, ObjectGroup};
 use super::dbscan::mode;
 use super::track::TrackSet;
 use crate::primitives::{BBox, CocoRle, Mask};
@@ -142,23 +142,9 @@ pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Resu
                 boxes.sort_unstable();
                 // One vote per cluster track: a joined seed has two boxes in its seed frame.
                 boxes.dedup_by_key(|b| b.0);
-                let Some((consensus, support)) = mode(boxes.iter().map(|b| b.2)) else {
+                let Some((consensus, support, voters)) = consensus(&boxes, o) else {
                     stats[o.id as usize][1] += 1;
                     continue;
-                };
-                // Units that could vote here: all of them, or for a merged object the parts
-                // with a box in this frame.
-                let voters = if o.parts.is_empty() {
-                    o.units.len()
-                } else {
-                    o.parts
-                        .iter()
-                        .filter(|p| {
-                            p.iter()
-                                .any(|u| boxes.binary_search_by_key(u, |b| b.0).is_ok())
-                        })
-                        .map(Vec::len)
-                        .sum()
                 };
                 let needed = (params.min_support * voters as f64).ceil().max(1.0) as usize;
                 if support < needed {
@@ -250,6 +236,33 @@ pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Resu
         items,
         stats,
     })
+}
+
+/// The step-3a cluster an object's boxes (`(unit, track, label)`, sorted by unit) agree on in
+/// one frame, how many of the voters hold it, and the number of voters. For an object merged
+/// from several groups (its parts), the part with the largest share of its trackers on one
+/// cluster decides, and its trackers are the voters: parts are the object at different extents
+/// (one at its true outline, one with a neighbour or the fingers), and a vote over all of them
+/// goes to the part with more trackers, not to the one that holds together.
+fn consensus(boxes: &[(u32, u32, i32)], o: &ObjectGroup) -> Option<(i32, usize, usize)> {
+    if o.parts.is_empty() {
+        let (label, n) = mode(boxes.iter().map(|b| b.2))?;
+        return Some((label, n, o.units.len()));
+    }
+    o.parts
+        .iter()
+        .filter_map(|p| {
+            let mine = boxes.iter().filter(|b| p.binary_search(&b.0).is_ok());
+            let (label, n) = mode(mine.map(|b| b.2))?;
+            Some((label, n, p.len()))
+        })
+        .max_by(|a, b| {
+            let share = |x: &(i32, usize, usize)| x.1 as f64 / x.2 as f64;
+            share(a)
+                .total_cmp(&share(b))
+                .then(a.1.cmp(&b.1))
+                .then(b.0.cmp(&a.0))
+        })
 }
 
 /// One object's merged mask in one frame, before its minor pieces are dropped.

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::dbscan::{self, NOISE, Neighborhoods};
 use super::track::TrackSet;
+use crate::primitives::BBox;
 
 /// How step 3a chooses DBSCAN's `min_samples` for a frame.
 ///
@@ -97,6 +98,15 @@ pub struct ClusterParams {
     /// were lost for part of the video (their Jaccard to the rest fell below eps); they are
     /// merged. Above 1 never merges.
     pub duplicate_share: f64,
+    /// Two kept groups whose consensus boxes nest (the smaller at least [`NESTED_COVER`] inside
+    /// the larger) in at least this share of the frames where both have boxes, and that share
+    /// a step-3a cluster in at least [`NESTED_MIN_SAME`] of them, are also merged (at least
+    /// 20 shared frames). One object tracked at two extents (a wheel assembly with and without
+    /// its wheels, a part with the fingers that hold it) falls into two step-3a clusters in
+    /// most frames, so the shared-cluster test above does not join it. A tracker spread from its
+    /// object over a neighbour nests the neighbour's box as well, but never matches it, which
+    /// is what the second condition tells apart. Above 1 never merges.
+    pub nested_share: f64,
 }
 
 impl Default for ClusterParams {
@@ -113,6 +123,7 @@ impl Default for ClusterParams {
             min_group_fraction: 0.2,
             max_hand_follow: 0.5,
             duplicate_share: 0.5,
+            nested_share: 0.6,
         }
     }
 }
@@ -143,6 +154,11 @@ impl ClusterParams {
             self.duplicate_share >= 0.0,
             "cluster parameter duplicate_share must be at least 0 (above 1 never merges; got {})",
             self.duplicate_share
+        );
+        ensure!(
+            self.nested_share >= 0.0,
+            "cluster parameter nested_share must be at least 0 (above 1 never merges; got {})",
+            self.nested_share
         );
         Ok(())
     }
@@ -245,8 +261,7 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
     let seed_frames = set.seed_frames().len().max(1);
 
     // Boxes per frame: (track index, box).
-    let mut per_frame: Vec<Vec<(u32, crate::primitives::BBox)>> =
-        vec![Vec::new(); num_frames as usize];
+    let mut per_frame: Vec<Vec<(u32, BBox)>> = vec![Vec::new(); num_frames as usize];
     for (ti, t) in set.tracks.iter().enumerate() {
         for p in &t.points {
             per_frame[p.frame as usize].push((ti as u32, p.bbox));
@@ -381,7 +396,7 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
             kept.push(g);
         }
     }
-    let kept = merge_duplicates(kept, set, &units, &frame_labels, params.duplicate_share);
+    let kept = merge_duplicates(kept, set, &units, &frame_labels, params);
     let mut objects: Vec<ObjectGroup> = kept
         .into_iter()
         .map(|(g, parts)| {
@@ -416,23 +431,35 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
 
 /// Frames two groups must share before their labels are compared.
 const MIN_SHARED_FRAMES: usize = 5;
+/// Frames two groups must share before their boxes' nesting is trusted: a short stretch in
+/// which one object rests on another nests them too.
+const MIN_NESTED_FRAMES: usize = 20;
 
-/// Joins groups that claim the same step-3a cluster in at least `share` of their shared frames
-/// (see [`ClusterParams::duplicate_share`]). Returns each object's units (sorted) and, when
-/// several groups made it, those groups.
+/// Share of the smaller box that must lie inside the larger for two boxes to nest.
+pub const NESTED_COVER: f32 = 0.8;
+/// Nesting joins two groups only if they also share a step-3a cluster in at least this share
+/// of their frames: an object at two extents sometimes has both at one (IoU > 0.6), while a
+/// tracker spread over its neighbour nests that neighbour's box but never matches it.
+pub const NESTED_MIN_SAME: f64 = 0.2;
+
+/// Joins groups that claim the same step-3a cluster in at least `duplicate_share` of their
+/// shared frames, or whose consensus boxes nest in at least `nested_share` of them (see
+/// [`ClusterParams::duplicate_share`], [`ClusterParams::nested_share`]). Returns each object's
+/// units (sorted) and, when several groups made it, those groups.
 fn merge_duplicates(
     groups: Vec<Vec<u32>>,
     set: &TrackSet,
     units: &[Unit],
     frame_labels: &[Vec<(u32, i32)>],
-    share: f64,
+    params: &ClusterParams,
 ) -> Vec<(Vec<u32>, Vec<Vec<u32>>)> {
-    if groups.len() < 2 || share > 1.0 {
+    let (share, nested_share) = (params.duplicate_share, params.nested_share);
+    if groups.len() < 2 || (share > 1.0 && nested_share > 1.0) {
         return groups.into_iter().map(|g| (g, Vec::new())).collect();
     }
-    let modes: Vec<Vec<Option<i32>>> = groups
+    let consensus: Vec<Vec<Option<(i32, BBox)>>> = groups
         .iter()
-        .map(|g| group_modes(set, units, g, frame_labels))
+        .map(|g| group_consensus(set, units, g, frame_labels))
         .collect();
     let mut root: Vec<usize> = (0..groups.len()).collect();
     fn find(root: &mut [usize], mut i: usize) -> usize {
@@ -444,14 +471,25 @@ fn merge_duplicates(
     }
     for a in 0..groups.len() {
         for b in a + 1..groups.len() {
-            let (mut both, mut same) = (0usize, 0usize);
-            for (x, y) in modes[a].iter().zip(&modes[b]) {
-                if let (Some(x), Some(y)) = (x, y) {
+            let (mut both, mut same, mut nested) = (0usize, 0usize, 0usize);
+            for (x, y) in consensus[a].iter().zip(&consensus[b]) {
+                if let (Some((lx, bx)), Some((ly, by))) = (x, y) {
                     both += 1;
-                    same += usize::from(x == y);
+                    same += usize::from(lx == ly);
+                    let smaller = bx.area().min(by.area());
+                    nested += usize::from(bx.intersection(by) >= NESTED_COVER * smaller);
                 }
             }
-            if both >= MIN_SHARED_FRAMES && same as f64 >= share * both as f64 {
+            tracing::debug!(
+                "groups {a} and {b}: {both} shared frames, same step-3a cluster in {same}, \
+                 nested boxes in {nested}"
+            );
+            let join = both >= MIN_SHARED_FRAMES
+                && (same as f64 >= share * both as f64
+                    || (both >= MIN_NESTED_FRAMES
+                        && nested as f64 >= nested_share * both as f64
+                        && same as f64 >= NESTED_MIN_SAME * both as f64));
+            if join {
                 let (ra, rb) = (find(&mut root, a), find(&mut root, b));
                 root[ra.max(rb)] = ra.min(rb);
             }
@@ -486,21 +524,44 @@ fn group_tracks(set: &TrackSet, units: &[Unit], g: &[u32]) -> Vec<bool> {
 }
 
 /// Per frame, the most common non-noise step-3a label among group `g`'s boxes (ties: the
-/// smaller label), or `None` where it has no such box.
-fn group_modes(
+/// smaller label) and the mean of the group's boxes with that label, or `None` where it has no
+/// such box.
+fn group_consensus(
     set: &TrackSet,
     units: &[Unit],
     g: &[u32],
     frame_labels: &[Vec<(u32, i32)>],
-) -> Vec<Option<i32>> {
+) -> Vec<Option<(i32, BBox)>> {
     let in_group = group_tracks(set, units, g);
     frame_labels
         .iter()
-        .map(|fl| {
-            let mine = fl.iter().filter(|(t, _)| in_group[*t as usize]);
-            dbscan::mode(mine.map(|(_, l)| *l)).map(|(l, _)| l)
+        .enumerate()
+        .map(|(f, fl)| {
+            let mine = || fl.iter().filter(|(t, _)| in_group[*t as usize]);
+            let (label, _) = dbscan::mode(mine().map(|(_, l)| *l))?;
+            let boxes: Vec<BBox> = mine()
+                .filter(|(_, l)| *l == label)
+                .filter_map(|(t, _)| set.tracks[*t as usize].point_at(f as u32).map(|p| p.bbox))
+                .collect();
+            Some((label, mean_box(&boxes)?))
         })
         .collect()
+}
+
+/// Corner-wise mean of `boxes`; `None` for none.
+fn mean_box(boxes: &[BBox]) -> Option<BBox> {
+    if boxes.is_empty() {
+        return None;
+    }
+    let k = boxes.len() as f32;
+    Some(boxes.iter().fold(BBox::default(), |a, b| {
+        BBox::new(
+            a.x0 + b.x0 / k,
+            a.y0 + b.y0 / k,
+            a.x1 + b.x1 / k,
+            a.y1 + b.y1 / k,
+        )
+    }))
 }
 
 /// Share of the frames where group `g` has boxes in which its consensus box (the mean of its
@@ -514,7 +575,7 @@ fn hand_follow_share(
     if set.hands.is_empty() {
         return 0.0;
     }
-    let mut hands: Vec<Vec<crate::primitives::BBox>> = vec![Vec::new(); frame_labels.len()];
+    let mut hands: Vec<Vec<BBox>> = vec![Vec::new(); frame_labels.len()];
     for h in &set.hands {
         hands[h.frame as usize].push(h.bbox);
     }
@@ -540,22 +601,12 @@ fn hand_follow_share(
             }
             i += n;
         }
-        let boxes: Vec<crate::primitives::BBox> = mine
+        let boxes: Vec<BBox> = mine
             .iter()
             .filter(|m| m.1 == best)
             .filter_map(|m| set.tracks[m.0 as usize].point_at(f as u32).map(|p| p.bbox))
             .collect();
-        let k = boxes.len().max(1) as f32;
-        let mean = boxes
-            .iter()
-            .fold(crate::primitives::BBox::default(), |a, b| {
-                crate::primitives::BBox::new(
-                    a.x0 + b.x0 / k,
-                    a.y0 + b.y0 / k,
-                    a.x1 + b.x1 / k,
-                    a.y1 + b.y1 / k,
-                )
-            });
+        let mean = mean_box(&boxes).unwrap_or_default();
         if hands[f].iter().any(|h| h.iou(&mean) >= 0.5) {
             following += 1;
         }
@@ -572,7 +623,7 @@ fn hand_follow_share(
 /// Prunes with a sweep over boxes sorted by `x0`: a 2-D IoU never exceeds the 1-D IoU of the
 /// x-intervals (nor of the y-intervals), so `b` can only be a neighbour of `a` if their x-overlap
 /// is at least `iou_min × width(a)`, and likewise in y.
-fn box_neighbors(boxes: &[(u32, crate::primitives::BBox)], iou_min: f64) -> Neighborhoods {
+fn box_neighbors(boxes: &[(u32, BBox)], iou_min: f64) -> Neighborhoods {
     let n = boxes.len();
     let mut order: Vec<u32> = (0..n as u32).collect();
     order.sort_by(|&a, &b| boxes[a as usize].1.x0.total_cmp(&boxes[b as usize].1.x0));
@@ -690,7 +741,6 @@ fn cluster_track_bits(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::primitives::BBox;
 
     #[test]
     fn sweep_neighbors_equal_brute_force() {
