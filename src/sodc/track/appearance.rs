@@ -28,10 +28,16 @@ const SIM_MARGIN: f32 = 0.12;
 impl Appearance {
     /// `None` when the seed covers no whole cell.
     pub fn from_seed(f: &FrameFeatures, labels: &[f32]) -> Option<Self> {
+        Self::from_labels(f, labels, 0.5)
+    }
+
+    /// Like [`Self::from_seed`], from soft labels: the object is the cells at or above 0.75,
+    /// or failing two of them, at or above `min_label`.
+    pub fn from_labels(f: &FrameFeatures, labels: &[f32], min_label: f32) -> Option<Self> {
         let n = f.cells();
         let mut fg: Vec<usize> = (0..n).filter(|&i| labels[i] >= 0.75).collect();
         if fg.len() < 2 {
-            fg = (0..n).filter(|&i| labels[i] >= 0.5).collect();
+            fg = (0..n).filter(|&i| labels[i] >= min_label).collect();
         }
         if fg.len() < 2 {
             return None;

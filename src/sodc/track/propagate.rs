@@ -40,6 +40,17 @@ pub struct PropagationParams {
     pub reacquire_every: usize,
     /// Re-acquisition accepts a region whose size is within this factor of the seed's.
     pub reacquire_size_factor: f32,
+    /// Also look for a lost object by how it looked in the last frame before it was lost. An
+    /// object is often lost as the hand puts it down and lets go: turned and lying in a new
+    /// pose, it looks like its last held frame, no longer like the seed the grasp was seen in.
+    /// The size window stays the seed's (widened up to that frame's size): the last frame's
+    /// mask is often a sliver, and a window around it accepts slivers of the object.
+    pub reacquire_last_seen: bool,
+    /// Accept a re-acquired region only when the next attempt finds it again in the same place
+    /// (cell boxes overlapping by IoU ≥ 0.5). A lost object is found again where it rests; a
+    /// false match on a moving arm or hand, which looks like the fingers in the seed mask,
+    /// has moved on by the next attempt.
+    pub reacquire_confirm: bool,
     /// Memory labels are sharpened towards 0/1 by this power on the odds (1: kept soft).
     pub sharpen: f32,
     /// Search radius, in coarse (2×2-pooled) cells, of the wide search a track falls back on
@@ -67,6 +78,11 @@ impl Default for PropagationParams {
             lost_area: 0.15,
             reacquire_every: 3,
             reacquire_size_factor: 3.0,
+            // Both off: on 10 synthetic demonstrations (oracle seeds) together they raised the
+            // demo seed 1 dataset's recall 0.668 → 0.849, mean recall 0.783 → 0.800 and mean
+            // precision 0.836 → 0.832, but split an object on freeform/1 (docs/sodc/tracking.md).
+            reacquire_last_seen: false,
+            reacquire_confirm: false,
             sharpen: 1.0,
             coarse_radius: 8,
             coarse_trigger: 0.5,
@@ -133,6 +149,10 @@ struct Active {
     seed_area: f32,
     lost_for: usize,
     appearance: Option<Appearance>,
+    /// The object in the last frame before it was lost, and its size there (cells).
+    last_seen: Option<(Appearance, f32)>,
+    /// Cell box of the region the last re-acquisition attempt found, awaiting confirmation.
+    pending: Option<(usize, usize, usize, usize)>,
     points: Vec<TrackPoint>,
 }
 
@@ -217,6 +237,7 @@ pub fn run_pass(
                 fine: &aff,
                 wide: None,
                 frames: &frames,
+                previous: recent.back().map(|(r, x)| (*r, x.as_ref())),
             };
             let mut step: Vec<StepTiming> = active
                 .par_iter_mut()
@@ -288,6 +309,8 @@ pub fn run_pass(
                 seed_area: area.max(1.0),
                 lost_for: 0,
                 appearance,
+                last_seen: None,
+                pending: None,
                 points,
             });
         }
@@ -342,6 +365,8 @@ struct Search<'a> {
     fine: &'a Affinity,
     wide: Option<&'a Affinity>,
     frames: &'a [u32],
+    /// The frame carried just before this one.
+    previous: Option<(u32, &'a FrameFeatures)>,
 }
 
 #[derive(Default)]
@@ -370,6 +395,7 @@ impl Active {
             fine: aff,
             wide: coarse,
             frames: mem_frames,
+            previous,
         } = *search;
         let slot_labels: Vec<Option<&[f32]>> = mem_frames
             .iter()
@@ -419,22 +445,37 @@ impl Active {
                 && area <= p.reacquire_size_factor * self.seed_area
         };
         if !found {
+            let s1 = Instant::now();
+            if self.lost_for == 0 {
+                self.last_seen = self.remember_last_seen(previous, p);
+            }
             self.lost_for += 1;
             labels.iter_mut().for_each(|v| *v = 0.0);
-            if p.reacquire_every > 0
-                && (self.lost_for - 1).is_multiple_of(p.reacquire_every)
-                && let Some(app) = &self.appearance
-            {
-                let s1 = Instant::now();
-                let lo = self.seed_area / p.reacquire_size_factor;
-                let hi = self.seed_area * p.reacquire_size_factor;
-                if let Some(l) = app.find(f, lo, hi) {
+            if p.reacquire_every > 0 && (self.lost_for - 1).is_multiple_of(p.reacquire_every) {
+                let f_ = p.reacquire_size_factor;
+                let seed = self
+                    .appearance
+                    .as_ref()
+                    .map(|app| (app, self.seed_area / f_, self.seed_area * f_));
+                let last = self
+                    .last_seen
+                    .as_ref()
+                    .map(|(app, area)| (app, self.seed_area / f_, self.seed_area.max(*area) * f_));
+                let hit = seed
+                    .into_iter()
+                    .chain(last)
+                    .find_map(|(app, lo, hi)| app.find(f, lo, hi));
+                let at = hit.as_ref().and_then(|l| g.support(l, 0.5));
+                let confirmed = !p.reacquire_confirm
+                    || matches!((self.pending, at), (Some(a), Some(b)) if cell_iou(a, b) >= 0.5);
+                self.pending = at;
+                if let Some(l) = hit.filter(|_| confirmed) {
                     labels = l;
                     found = true;
                     st.reacquired = true;
                 }
-                st.reacquire_ms = ms(s1);
             }
+            st.reacquire_ms = ms(s1);
         }
         if found {
             let s2 = Instant::now();
@@ -448,6 +489,7 @@ impl Active {
             if let Some(pt) = TrackPoint::from_mask(frame, &mask, confidence) {
                 self.points.push(pt);
                 self.lost_for = 0;
+                self.pending = None;
                 self.ref_area = 0.8 * self.ref_area + 0.2 * area.max(1.0);
             } else {
                 self.lost_for = self.lost_for.max(1);
@@ -460,6 +502,37 @@ impl Active {
         self.history.push_back((frame, Arc::new(labels)));
         Ok(st)
     }
+
+    /// The appearance of the object in the previous frame, where it was last found; `None` when
+    /// that frame is the seed's own (the seed appearance already is that view).
+    fn remember_last_seen(
+        &self,
+        previous: Option<(u32, &FrameFeatures)>,
+        p: &PropagationParams,
+    ) -> Option<(Appearance, f32)> {
+        if !p.reacquire_last_seen || p.reacquire_every == 0 {
+            return None;
+        }
+        let (pf, feats) = previous?;
+        let (_, labels) = self
+            .history
+            .back()
+            .filter(|(h, _)| *h == pf && pf != self.seed_frame)?;
+        let area = labels.iter().filter(|&&v| v > p.threshold).count() as f32;
+        // The object there is what the tracker called object: labels above its mask threshold.
+        let app = Appearance::from_labels(feats, labels, p.threshold.max(f32::MIN_POSITIVE))?;
+        Some((app, area.max(1.0)))
+    }
+}
+
+/// IoU of two cell boxes `(c0, r0, c1, r1)` with exclusive ends.
+fn cell_iou(a: (usize, usize, usize, usize), b: (usize, usize, usize, usize)) -> f32 {
+    let w = a.2.min(b.2).saturating_sub(a.0.max(b.0));
+    let h = a.3.min(b.3).saturating_sub(a.1.max(b.1));
+    let inter = (w * h) as f32;
+    let area = |r: (usize, usize, usize, usize)| ((r.2 - r.0) * (r.3 - r.1)) as f32;
+    let union = area(a) + area(b) - inter;
+    if union > 0.0 { inter / union } else { 0.0 }
 }
 
 /// Push probabilities towards 0/1: odds raised to the power `g`.
@@ -608,6 +681,118 @@ mod tests {
         for q in &carried[2..] {
             assert!(q.bbox.iou(&want) > 0.6, "frame {}: {:?}", q.frame, q.bbox);
         }
+    }
+
+    /// One frame's painted textures: each `(top-left cell, 4×4 texture)`.
+    type Painting<'a> = Vec<((usize, usize), &'a [Vec<f32>])>;
+
+    /// A static random background with 4×4-cell textures painted on it.
+    fn painted(gw: usize, gh: usize, frames: &[Painting]) -> Vec<FrameFeatures> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        let bg: Vec<Vec<f32>> = (0..gw * gh).map(|_| unit(&mut rng, 12)).collect();
+        frames
+            .iter()
+            .map(|objs| {
+                FrameFeatures::from_cells(gw, gh, 12, |x, y| {
+                    for &((ox, oy), tex) in objs {
+                        if (ox..ox + 4).contains(&x) && (oy..oy + 4).contains(&y) {
+                            return tex[(y - oy) * 4 + x - ox].clone();
+                        }
+                    }
+                    bg[y * gw + x].clone()
+                })
+            })
+            .collect()
+    }
+
+    /// `a` turned into `b` by the share `t` (cell by cell, renormalised).
+    fn blend(a: &[Vec<f32>], b: &[Vec<f32>], t: f32) -> Vec<Vec<f32>> {
+        a.iter()
+            .zip(b)
+            .map(|(u, v)| {
+                let w: Vec<f32> = u
+                    .iter()
+                    .zip(v)
+                    .map(|(p, q)| (1.0 - t) * p + t * q)
+                    .collect();
+                let n = w.iter().map(|c| c * c).sum::<f32>().sqrt();
+                w.into_iter().map(|c| c / n).collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_last_seen_look_finds_an_object_put_down_in_a_new_pose_and_a_passing_double_is_refused() {
+        // The seed object (look A, at cell (4, 4)) turns into look B over frames 1–6, vanishes
+        // in frames 7–9 and rests from frame 10 on at (28, 14): 24 cells away, past the wide
+        // search, and no longer like its seed.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(22);
+        let a: Vec<Vec<f32>> = (0..16).map(|_| unit(&mut rng, 12)).collect();
+        let b: Vec<Vec<f32>> = (0..16).map(|_| unit(&mut rng, 12)).collect();
+        let looks: Vec<Vec<Vec<f32>>> = (0..=6).map(|k| blend(&a, &b, k as f32 / 6.0)).collect();
+        let mut spec: Vec<Painting> = looks.iter().map(|l| vec![((4, 4), l.as_slice())]).collect();
+        spec.extend((7..10).map(|_| Vec::new()));
+        spec.extend((10..18).map(|_| vec![((28, 14), b.as_slice())]));
+        let frames = painted(40, 24, &spec);
+        let frames_of = |pts: &[TrackPoint]| pts.iter().map(|q| q.frame).collect::<Vec<_>>();
+        let base = PropagationParams {
+            coarse_radius: 0,
+            keyframe_every: 0,
+            ..PropagationParams::default()
+        };
+        // Attempts run at frames 7, 10, 13, 16 (every 3rd lost frame).
+        let seed_only = track(&frames, &base);
+        assert_eq!(frames_of(&seed_only), (0..7).collect::<Vec<_>>());
+        let last_seen = PropagationParams {
+            reacquire_last_seen: true,
+            ..base.clone()
+        };
+        let found = track(&frames, &last_seen);
+        assert_eq!(
+            frames_of(&found),
+            [(0..7).collect::<Vec<_>>(), (10..18).collect()].concat()
+        );
+        let want = BBox::new(224.0, 112.0, 256.0, 144.0);
+        for q in found.iter().filter(|q| q.frame >= 10) {
+            assert!(q.bbox.iou(&want) > 0.6, "frame {}: {:?}", q.frame, q.bbox);
+        }
+        // With confirmation the region must be found twice in place: at 10, then 13.
+        let confirmed = track(
+            &frames,
+            &PropagationParams {
+                reacquire_confirm: true,
+                ..last_seen.clone()
+            },
+        );
+        assert_eq!(
+            frames_of(&confirmed),
+            [(0..7).collect::<Vec<_>>(), (13..18).collect()].concat()
+        );
+
+        // A double of the last look passes by instead (frame 10 at (20, 4), frame 13 at
+        // (30, 16), gone after) and the object never comes back: without confirmation the
+        // track takes the double, with it the track stays lost.
+        let mut spec: Vec<Painting> = looks.iter().map(|l| vec![((4, 4), l.as_slice())]).collect();
+        spec.extend((7..18).map(|f| match f {
+            10 => vec![((20, 4), b.as_slice())],
+            13 => vec![((30, 16), b.as_slice())],
+            _ => Vec::new(),
+        }));
+        let frames = painted(40, 24, &spec);
+        let fooled = track(&frames, &last_seen);
+        assert!(
+            fooled.iter().any(|q| q.frame == 10),
+            "{:?}",
+            frames_of(&fooled)
+        );
+        let refused = track(
+            &frames,
+            &PropagationParams {
+                reacquire_confirm: true,
+                ..last_seen
+            },
+        );
+        assert_eq!(frames_of(&refused), (0..7).collect::<Vec<_>>());
     }
 
     #[test]
