@@ -18,7 +18,7 @@ use super::affinity::{Affinity, AffinityParams};
 use super::appearance::Appearance;
 use super::features::FrameFeatures;
 use super::labels::{Grid, pool2, unpool2};
-use crate::primitives::Mask;
+use crate::primitives::{BBox, Mask};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -151,8 +151,9 @@ struct Active {
     appearance: Option<Appearance>,
     /// The object in the last frame before it was lost, and its size there (cells).
     last_seen: Option<(Appearance, f32)>,
-    /// Cell box of the region the last re-acquisition attempt found, awaiting confirmation.
-    pending: Option<(usize, usize, usize, usize)>,
+    /// Box, in cells, of the region the last re-acquisition attempt found, awaiting
+    /// confirmation.
+    pending: Option<BBox>,
     points: Vec<TrackPoint>,
 }
 
@@ -465,9 +466,13 @@ impl Active {
                     .into_iter()
                     .chain(last)
                     .find_map(|(app, lo, hi)| app.find(f, lo, hi));
-                let at = hit.as_ref().and_then(|l| g.support(l, 0.5));
+                let at = hit
+                    .as_ref()
+                    .filter(|_| p.reacquire_confirm)
+                    .and_then(|l| g.support(l, 0.5))
+                    .map(|(c0, r0, c1, r1)| BBox::new(c0 as f32, r0 as f32, c1 as f32, r1 as f32));
                 let confirmed = !p.reacquire_confirm
-                    || matches!((self.pending, at), (Some(a), Some(b)) if cell_iou(a, b) >= 0.5);
+                    || matches!((self.pending, at), (Some(a), Some(b)) if a.iou(&b) >= 0.5);
                 self.pending = at;
                 if let Some(l) = hit.filter(|_| confirmed) {
                     labels = l;
@@ -525,16 +530,6 @@ impl Active {
     }
 }
 
-/// IoU of two cell boxes `(c0, r0, c1, r1)` with exclusive ends.
-fn cell_iou(a: (usize, usize, usize, usize), b: (usize, usize, usize, usize)) -> f32 {
-    let w = a.2.min(b.2).saturating_sub(a.0.max(b.0));
-    let h = a.3.min(b.3).saturating_sub(a.1.max(b.1));
-    let inter = (w * h) as f32;
-    let area = |r: (usize, usize, usize, usize)| ((r.2 - r.0) * (r.3 - r.1)) as f32;
-    let union = area(a) + area(b) - inter;
-    if union > 0.0 { inter / union } else { 0.0 }
-}
-
 /// Push probabilities towards 0/1: odds raised to the power `g`.
 fn sharpen(labels: &mut [f32], g: f32) {
     for v in labels {
@@ -551,7 +546,6 @@ fn ms(t: Instant) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::primitives::BBox;
     use rand::{Rng, SeedableRng};
 
     fn unit(rng: &mut rand_chacha::ChaCha8Rng, dim: usize) -> Vec<f32> {
