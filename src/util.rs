@@ -80,6 +80,10 @@ pub fn save_image(path: &Path, img: &image::RgbImage) -> Result<()> {
     atomic_write(path, buf.get_ref())
 }
 
+/// SHA-256 of the sources this binary was built from (`build.rs`): keys caches of stage outputs
+/// to the code, and goes into the reports beside the version.
+pub const SOURCE_SHA256: &str = env!("SHOWTELL_SOURCE_SHA256");
+
 pub fn sha256_bytes(bytes: &[u8]) -> String {
     hex(&Sha256::digest(bytes))
 }

@@ -68,10 +68,31 @@ impl PipelineConfig {
     }
 }
 
+/// Cache key of the seeds a run makes; the track key extends it. Seeds and tracks cached by
+/// another build are not this build's, so the key holds the build's source hash (`source`),
+/// not just the version.
+fn seed_cache_key(
+    source: &str,
+    fps: Option<f64>,
+    max_side: Option<u32>,
+    cfg: &PipelineConfig,
+) -> Result<String> {
+    Ok(util::sha256_bytes(
+        format!(
+            "{} {source}\n{fps:?}\n{max_side:?}\n{}",
+            env!("CARGO_PKG_VERSION"),
+            serde_json::to_string(&cfg.seeds)?
+        )
+        .as_bytes(),
+    ))
+}
+
 /// What one run did and where the time went; also written as `<dataset>/pipeline.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct PipelineReport {
     pub showtell_version: String,
+    /// [`util::SOURCE_SHA256`] of the build that ran.
+    pub showtell_source_sha256: String,
     pub video: InputRef,
     pub frames: u32,
     pub width: u32,
@@ -121,16 +142,7 @@ pub fn run_pipeline(
 
     // Step 1.
     let t = Instant::now();
-    let seed_key = util::sha256_bytes(
-        format!(
-            "{}\n{:?}\n{:?}\n{}",
-            env!("CARGO_PKG_VERSION"),
-            fps,
-            max_side,
-            serde_json::to_string(&cfg.seeds)?
-        )
-        .as_bytes(),
-    );
+    let seed_key = seed_cache_key(util::SOURCE_SHA256, fps, max_side, cfg)?;
     let seed_path = cache_dir
         .as_ref()
         .map(|d| d.join(format!("seeds-{}.json.gz", &seed_key[..16])));
@@ -249,6 +261,7 @@ pub fn run_pipeline(
 
     let report = PipelineReport {
         showtell_version: env!("CARGO_PKG_VERSION").to_string(),
+        showtell_source_sha256: util::SOURCE_SHA256.to_string(),
         video: vref,
         frames: sv.video.num_frames,
         width: sv.video.width,
@@ -419,4 +432,33 @@ pub fn run_cli(a: RunArgs) -> Result<()> {
     }
     println!("review: {}", out.join("report.html").display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn another_build_or_other_seeds_miss_the_seed_cache() {
+        let cfg = PipelineConfig::new(SeedSource::Oracle {
+            gt: "gt.json".into(),
+            seed: 0,
+        });
+        let key = |src: &str, cfg: &PipelineConfig| seed_cache_key(src, Some(10.0), None, cfg);
+        let here = key(util::SOURCE_SHA256, &cfg).unwrap();
+        assert_eq!(here, key(util::SOURCE_SHA256, &cfg).unwrap());
+        assert_ne!(here, key(&"0".repeat(64), &cfg).unwrap());
+        let other = PipelineConfig::new(SeedSource::Oracle {
+            gt: "gt.json".into(),
+            seed: 1,
+        });
+        assert_ne!(here, key(util::SOURCE_SHA256, &other).unwrap());
+        // The build script's stamp: a SHA-256 in lower-case hex.
+        assert_eq!(util::SOURCE_SHA256.len(), 64);
+        assert!(
+            util::SOURCE_SHA256
+                .bytes()
+                .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+        );
+    }
 }

@@ -53,10 +53,13 @@ impl FeatureConfig {
     /// Stable text of everything that changes the descriptors (part of the cache key).
     pub fn key(&self) -> String {
         // `native`: computed by `models::effnet_native`, whose sums differ from tract's in the
-        // last bits, so descriptors cached from the tract runner are not mixed in.
+        // last bits, so descriptors cached from the tract runner are not mixed in. `code`: the
+        // sources that compute descriptors (build.rs), so another build's are not either.
         format!(
-            "c4w={:.4};max_side={:?};native",
-            self.c4_weight, self.max_side
+            "c4w={:.4};max_side={:?};native;code={}",
+            self.c4_weight,
+            self.max_side,
+            &env!("SHOWTELL_DESCRIPTOR_SOURCE_SHA256")[..16]
         )
     }
 
