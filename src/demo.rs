@@ -61,6 +61,8 @@ pub struct DemoArgs {
 #[derive(Debug, Serialize)]
 pub struct DemoSummary {
     pub showtell_version: String,
+    /// [`util::SOURCE_SHA256`] of the build that ran.
+    pub showtell_source_sha256: String,
     pub seed: u64,
     pub preset: String,
     pub demo_video_sha256: String,
@@ -344,6 +346,7 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
 
     let summary = DemoSummary {
         showtell_version: env!("CARGO_PKG_VERSION").to_string(),
+        showtell_source_sha256: util::SOURCE_SHA256.to_string(),
         seed: a.seed,
         preset: gt.preset.clone(),
         demo_video_sha256: gt.video.sha256.clone(),
@@ -671,6 +674,9 @@ fn write_report(
         rows.push(vec![name.clone(), format!("{secs:.1}")]);
     }
     p.table(&rows);
-    p.p(&format!("showtell {}", s.showtell_version));
+    p.p(&format!(
+        "showtell {} (sources SHA-256 {})",
+        s.showtell_version, s.showtell_source_sha256
+    ));
     p.write(&out.join("index.html"))
 }

@@ -93,6 +93,10 @@ pub struct TrainingRecord {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Versions {
     pub showtell: String,
+    /// [`crate::util::SOURCE_SHA256`] of the build that trained it (empty in models written
+    /// before it was recorded): the version alone names every build between two releases.
+    #[serde(default)]
+    pub showtell_source_sha256: String,
     pub candle: String,
     pub tract: String,
 }
@@ -101,6 +105,7 @@ impl Versions {
     pub fn current() -> Self {
         Self {
             showtell: env!("CARGO_PKG_VERSION").into(),
+            showtell_source_sha256: crate::util::SOURCE_SHA256.into(),
             candle: CANDLE_VERSION.into(),
             tract: TRACT_VERSION.into(),
         }

@@ -52,6 +52,9 @@ pub struct ObjectEntry {
 pub struct Manifest {
     pub format: String,
     pub showtell_version: String,
+    /// [`crate::util::SOURCE_SHA256`] of the build that wrote it (empty in older datasets).
+    #[serde(default)]
+    pub showtell_source_sha256: String,
     pub video: Option<InputRef>,
     pub tracks: Option<InputRef>,
     /// Who made the tracks (and whether they are oracle tracks from synthetic ground truth).
@@ -137,6 +140,7 @@ pub fn write_dataset(
     let manifest = Manifest {
         format: DATASET_FORMAT.to_string(),
         showtell_version: env!("CARGO_PKG_VERSION").to_string(),
+        showtell_source_sha256: crate::util::SOURCE_SHA256.to_string(),
         video: opts.video.clone(),
         tracks: opts.tracks.clone(),
         track_producer: set.producer.clone(),
