@@ -1,8 +1,9 @@
 //! Stamps the binary with SHA-256s of its sources (`src/**` and `Cargo.lock`; the part that makes
 //! tracker descriptors), so caches of stage outputs (SODC seeds, tracks, descriptors) are keyed
-//! by the code that made them. The crate version alone
-//! misses every change made between releases: a rebuilt tracker would read tracks its previous
-//! build cached.
+//! by the code that made them. The crate version alone misses every change made between
+//! releases: a rebuilt tracker would read tracks its previous build cached.
+//!
+//! The hex encoding repeats `util::hex`: a build script cannot call the crate it builds.
 
 use std::path::{Path, PathBuf};
 
