@@ -15,6 +15,7 @@ pub mod cli;
 pub mod features;
 pub mod labels;
 pub mod propagate;
+pub mod refine;
 pub mod run;
 pub mod vos;
 
