@@ -21,9 +21,9 @@ fn demo_runs_end_to_end_and_the_oracle_is_perfect() {
     assert_eq!(summary["oracle"]["map"], 1.0);
     assert_eq!(summary["oracle"]["f1"], 1.0);
     assert!(summary["test_annotations"].as_u64().unwrap() > 50);
-    // SODC with oracle seeds and the real tracker: measured P 0.905, R 0.914, purity 0.985 with
-    // all 4 objects found exactly once (seed 0; stop 12: P 0.723, R 0.732; stop 11: 0.806,
-    // 0.474, 3 of 4).
+    // SODC with oracle seeds and the real tracker: measured P 0.968, R 0.978, purity 0.983 with
+    // all 4 objects found exactly once (seed 0, with step 4b's miniSAM refinement; without it
+    // 0.905, 0.914, 0.985; stop 12: P 0.723, R 0.732; stop 11: 0.806, 0.474, 3 of 4).
     // The bar below catches regressions, not the goal.
     let sodc = &summary["sodc"];
     let objects = sodc["objects"].as_u64().unwrap();

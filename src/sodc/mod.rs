@@ -10,6 +10,7 @@ pub mod dbscan;
 pub mod metrics;
 pub mod oracle;
 pub mod pipeline;
+pub mod refine;
 pub mod review;
 pub mod seed;
 pub mod track;

@@ -14,6 +14,7 @@ use super::assemble::{AssembleParams, assemble};
 use super::cluster::{ClusterParams, cluster};
 use super::dataset::{InputRef, Manifest, WriteOptions, write_dataset};
 use super::oracle::oracle_seeds_for_video;
+use super::refine::{RefineStats, frames_needed, refine_from_frames};
 use super::seed::SeedSet;
 use super::seed::frames::SeedVideo;
 use super::seed::hands::{self, HandsConfig, HandsSeeder};
@@ -106,7 +107,9 @@ pub struct PipelineReport {
     pub items: usize,
     pub seeder: String,
     pub tracker: Option<Timings>,
-    /// `(stage, seconds)` in order: seeds, tracks, consolidation, dataset.
+    /// Step 4b: resting objects refined with miniSAM.
+    pub refine: RefineStats,
+    /// `(stage, seconds)` in order: seeds, tracks, consolidation, refine, dataset.
     pub stage_seconds: Vec<(String, f64)>,
     pub total_seconds: f64,
 }
@@ -234,8 +237,17 @@ pub fn run_pipeline(
     // Steps 3–4.
     let t = Instant::now();
     let c = cluster(&tracks, &cfg.cluster)?;
-    let asm = assemble(&tracks, &c, &cfg.assemble)?;
+    let mut asm = assemble(&tracks, &c, &cfg.assemble)?;
     stages.push(("consolidation".into(), t.elapsed().as_secs_f64()));
+    let t = Instant::now();
+    let need = frames_needed(&asm.items, &cfg.assemble.refine);
+    let refined = refine_from_frames(
+        &mut asm.items,
+        sv.frames_at(&need)?,
+        &cfg.assemble.refine,
+        cfg.progress,
+    )?;
+    stages.push(("refine".into(), t.elapsed().as_secs_f64()));
     let t = Instant::now();
     let fps_out = sv.video.fps;
     let frames = sv.frames()?.map(move |r| {
@@ -275,6 +287,7 @@ pub fn run_pipeline(
         items: manifest.items,
         seeder: seeds.producer.clone(),
         tracker: timings,
+        refine: refined,
         stage_seconds: stages,
         total_seconds: start.elapsed().as_secs_f64(),
     };

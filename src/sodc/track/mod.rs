@@ -15,7 +15,6 @@ pub mod cli;
 pub mod features;
 pub mod labels;
 pub mod propagate;
-pub mod refine;
 pub mod run;
 pub mod vos;
 

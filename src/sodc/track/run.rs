@@ -10,7 +10,6 @@ use serde::{Deserialize, Serialize};
 
 use super::features::{FeatureConfig, FeatureExtractor, FeatureStore, FrameFeatures};
 use super::propagate::{PassSeed, PassTimings, PropagationParams, run_pass};
-use super::refine::{RefineParams, RefineStats, refine_rests};
 use super::{Direction, SeedRef, Track, TrackPoint, TrackSet, VideoRef};
 use crate::primitives::Mask;
 use crate::sodc::seed::SeedSet;
@@ -27,7 +26,6 @@ pub const PRODUCER: &str = concat!(
 pub struct TrackerConfig {
     pub features: FeatureConfig,
     pub propagation: PropagationParams,
-    pub refine: RefineParams,
 }
 
 /// Where the time went (milliseconds).
@@ -43,8 +41,6 @@ pub struct Timings {
     /// Wall time of the passes (`track_all` runs its two at the same time, so their own times
     /// overlap).
     pub passes_ms: f64,
-    /// miniSAM refinement of resting tracks, after the passes.
-    pub refine: RefineStats,
     pub total_ms: f64,
 }
 
@@ -59,8 +55,7 @@ impl Timings {
             "{} frames ({} from the feature cache): decode {:.1} ms/frame, backbone {:.1} ms/frame computed; \
              passes {:.1} ms/frame wall; {} pass-frames: affinity {:.1} ms, feature load {:.1} ms, \
              wide search on {} ({:.1} ms each, {} tracks carried); {} track-frames: propagation {:.3} ms, \
-             mask+RLE {:.3} ms, re-acquisition {:.3} ms ({} re-acquired); refinement {:.1} s \
-             ({} encodes, {} of {} rests refined); total {:.1} s",
+             mask+RLE {:.3} ms, re-acquisition {:.3} ms ({} re-acquired); total {:.1} s",
             self.frames,
             self.cached_frames,
             per(self.decode_ms, self.frames),
@@ -77,10 +72,6 @@ impl Timings {
             per(all.output_ms, all.track_frames),
             per(all.reacquire_ms, all.track_frames),
             all.reacquisitions,
-            self.refine.ms / 1e3,
-            self.refine.encodes,
-            self.refine.accepted,
-            self.refine.rests,
             self.total_ms / 1e3
         )
     }
@@ -261,18 +252,6 @@ pub fn track_seeds(
 ) -> Result<(TrackSet, Timings)> {
     let start = Instant::now();
     seeds.validate()?;
-    cfg.refine.validate()?;
-    // Load miniSAM before the long part, so a missing model fails fast.
-    let sam = if cfg.refine.enabled {
-        let paths = crate::models::ensure(&[
-            crate::models::ModelId::SamEncoder,
-            crate::models::ModelId::SamDecoder,
-        ])?;
-        Some(crate::models::sam::Sam::load(&paths)?)
-    } else {
-        None
-    };
-    let kept = std::cell::RefCell::new(std::collections::BTreeMap::new());
     let v = &seeds.video;
     let n = v.num_frames as u64;
     let bar = |len: u64, what: &str| {
@@ -295,9 +274,6 @@ pub fn track_seeds(
             size.0,
             size.1
         );
-        if cfg.refine.keeps(i as u32) {
-            kept.borrow_mut().insert(i as u32, img.clone());
-        }
         Ok((i as u32, img))
     });
     let num = compute_features(frames, extractor, store, &mut timings, &|| pb.inc(1))?;
@@ -319,12 +295,6 @@ pub fn track_seeds(
         &|| pb.inc(1),
     )?;
     pb.finish_and_clear();
-    let mut tracks = tracks;
-    if let Some(sam) = &sam {
-        let pb = bar(0, "refine");
-        timings.refine = refine_rests(&mut tracks, &kept.borrow(), sam, size, &cfg.refine, &pb)?;
-        pb.finish_and_clear();
-    }
     let set = track_set(seeds, v.clone(), tracks)?;
     timings.total_ms = ms(start);
     Ok((set, timings))
