@@ -181,6 +181,21 @@ impl Drop for StagedDir {
     }
 }
 
+/// Each named parameter of `what` lies within [0, 1] (NaN is out of range); the error names the
+/// first that does not.
+pub fn ensure_fractions<T>(what: &str, fields: &[(&str, T)]) -> Result<()>
+where
+    T: Copy + Into<f64> + std::fmt::Display,
+{
+    for &(name, v) in fields {
+        anyhow::ensure!(
+            (0.0..=1.0).contains(&v.into()),
+            "{what} parameter {name} must be within [0, 1] (got {v})"
+        );
+    }
+    Ok(())
+}
+
 /// A progress bar on stderr, hidden when stderr is not a terminal or `SHOWTELL_NO_PROGRESS` is set.
 pub fn progress(len: u64, what: &str) -> ProgressBar {
     let pb = if std::env::var_os("SHOWTELL_NO_PROGRESS").is_some() {
@@ -213,6 +228,18 @@ pub fn cache_root() -> Result<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fractions_out_of_range_or_nan_are_named() {
+        assert!(ensure_fractions("x", &[("a", 0.0f32), ("b", 1.0)]).is_ok());
+        let e = ensure_fractions("x", &[("a", 0.5f64), ("b", 1.5)]).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "x parameter b must be within [0, 1] (got 1.5)"
+        );
+        let e = ensure_fractions("x", &[("c", f32::NAN)]).unwrap_err();
+        assert!(e.to_string().contains("parameter c "), "{e}");
+    }
 
     #[test]
     fn staged_dir_commits_or_vanishes() {

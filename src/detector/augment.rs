@@ -60,18 +60,15 @@ fn unit_range() -> (f32, f32) {
 impl AugmentParams {
     /// Rejects settings that would draw from empty or inverted ranges.
     pub fn validate(&self) -> anyhow::Result<()> {
-        let prob = [
-            ("hflip_p", self.hflip_p),
-            ("zoom_out_p", self.zoom_out_p),
-            ("perspective_p", self.perspective_p),
-            ("paste_p", self.paste_p),
-        ];
-        for (name, v) in prob {
-            anyhow::ensure!(
-                (0.0..=1.0).contains(&v),
-                "augment {name} must be in [0, 1], got {v}"
-            );
-        }
+        crate::util::ensure_fractions(
+            "augment",
+            &[
+                ("hflip_p", self.hflip_p),
+                ("zoom_out_p", self.zoom_out_p),
+                ("perspective_p", self.perspective_p),
+                ("paste_p", self.paste_p),
+            ],
+        )?;
         anyhow::ensure!(
             (0.0..=180.0).contains(&self.rotation_deg),
             "augment rotation_deg must be in [0, 180], got {}",

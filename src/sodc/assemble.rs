@@ -55,17 +55,15 @@ impl Default for AssembleParams {
 impl AssembleParams {
     /// Every fraction within its range (NaN is out of every range), the field named.
     pub fn validate(&self) -> Result<()> {
-        for (name, v) in [
-            ("vote_fraction", self.vote_fraction),
-            ("min_support", self.min_support),
-            ("exclusive_iou", self.exclusive_iou),
-            ("min_piece_fraction", self.min_piece_fraction),
-        ] {
-            ensure!(
-                (0.0..=1.0).contains(&v),
-                "assemble parameter {name} must be within [0, 1] (got {v})"
-            );
-        }
+        crate::util::ensure_fractions(
+            "assemble",
+            &[
+                ("vote_fraction", self.vote_fraction),
+                ("min_support", self.min_support),
+                ("exclusive_iou", self.exclusive_iou),
+                ("min_piece_fraction", self.min_piece_fraction),
+            ],
+        )?;
         ensure!(
             (0.0..1.0).contains(&self.piece_gap),
             "assemble parameter piece_gap must be within [0, 1) of the frame's longer side (got {})",

@@ -141,15 +141,13 @@ impl ClusterParams {
             self.track_min_samples >= 1,
             "track_min_samples must be at least 1"
         );
-        for (name, v) in [
-            ("min_group_fraction", self.min_group_fraction),
-            ("max_hand_follow", self.max_hand_follow),
-        ] {
-            ensure!(
-                (0.0..=1.0).contains(&v),
-                "cluster parameter {name} must be within [0, 1] (got {v})"
-            );
-        }
+        crate::util::ensure_fractions(
+            "cluster",
+            &[
+                ("min_group_fraction", self.min_group_fraction),
+                ("max_hand_follow", self.max_hand_follow),
+            ],
+        )?;
         ensure!(
             self.duplicate_share >= 0.0,
             "cluster parameter duplicate_share must be at least 0 (above 1 never merges; got {})",

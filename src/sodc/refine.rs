@@ -85,17 +85,15 @@ impl RefineParams {
             self.min_rest,
             self.every
         );
-        for (name, v) in [
-            ("stable_iou", self.stable_iou),
-            ("min_kept", self.min_kept),
-            ("max_frame_share", self.max_frame_share),
-            ("max_ring_share", self.max_ring_share),
-        ] {
-            ensure!(
-                (0.0..=1.0).contains(&v),
-                "refine.{name} must be in [0, 1], got {v}"
-            );
-        }
+        crate::util::ensure_fractions(
+            "refine",
+            &[
+                ("stable_iou", self.stable_iou),
+                ("min_kept", self.min_kept),
+                ("max_frame_share", self.max_frame_share),
+                ("max_ring_share", self.max_ring_share),
+            ],
+        )?;
         ensure!(
             self.box_margin >= 0.0
                 && self.max_reach >= self.box_margin
