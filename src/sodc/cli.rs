@@ -223,10 +223,13 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
     };
     let refined = super::refine::refine_from_frames(
         &mut asm.items,
-        open()?.map(|f| {
-            f.map(|f| (f.index as u32, f.image))
-                .map_err(anyhow::Error::from)
-        }),
+        |need| {
+            let frames = open()?.map(|f| {
+                f.map(|f| (f.index as u32, f.image))
+                    .map_err(anyhow::Error::from)
+            });
+            super::refine::pick_frames(frames, need)
+        },
         &ap.refine,
         true,
     )?;

@@ -14,7 +14,7 @@ use super::assemble::{AssembleParams, assemble};
 use super::cluster::{ClusterParams, cluster};
 use super::dataset::{InputRef, Manifest, WriteOptions, write_dataset};
 use super::oracle::oracle_seeds_for_video;
-use super::refine::{RefineStats, frames_needed, refine_from_frames};
+use super::refine::{RefineStats, refine_from_frames};
 use super::seed::SeedSet;
 use super::seed::frames::SeedVideo;
 use super::seed::hands::{self, HandsConfig, HandsSeeder};
@@ -240,10 +240,9 @@ pub fn run_pipeline(
     let mut asm = assemble(&tracks, &c, &cfg.assemble)?;
     stages.push(("consolidation".into(), t.elapsed().as_secs_f64()));
     let t = Instant::now();
-    let need = frames_needed(&asm.items, &cfg.assemble.refine);
     let refined = refine_from_frames(
         &mut asm.items,
-        sv.frames_at(&need)?,
+        |need| sv.frames_at(need)?.collect(),
         &cfg.assemble.refine,
         cfg.progress,
     )?;
