@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cluster::{Clustering, ObjectGroup};
 use super::dbscan::mode;
+use super::hold::HoldParams;
 use super::refine::RefineParams;
 use super::track::TrackSet;
 use crate::primitives::{BBox, CocoRle, Mask};
@@ -36,6 +37,9 @@ pub struct AssembleParams {
     /// Step 4b, after the items are merged: miniSAM refinement of objects resting in place
     /// ([`super::refine`]; run by the callers that have the frames).
     pub refine: RefineParams,
+    /// Step 4c, after 4b: resting objects kept through the frames their trackers lost them in
+    /// ([`super::hold`]; run by the callers that have the frames).
+    pub hold: HoldParams,
 }
 
 impl Default for AssembleParams {
@@ -48,6 +52,7 @@ impl Default for AssembleParams {
             min_piece_fraction: 0.5,
             min_area: 16,
             refine: RefineParams::default(),
+            hold: HoldParams::default(),
         }
     }
 }
@@ -69,7 +74,8 @@ impl AssembleParams {
             "assemble parameter piece_gap must be within [0, 1) of the frame's longer side (got {})",
             self.piece_gap
         );
-        self.refine.validate()
+        self.refine.validate()?;
+        self.hold.validate()
     }
 }
 
@@ -95,6 +101,10 @@ pub struct ObjectFrameStats {
     pub low_support: u32,
     pub empty_mask: u32,
     pub lost_to_overlap: u32,
+    /// Frames (counted in `items`, and also under the reason it was absent before) where step
+    /// 4c kept the object in place ([`super::hold`]).
+    #[serde(default)]
+    pub held: u32,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -280,7 +290,7 @@ struct Candidate {
 /// touch (8-connected) form a group, and groups with less than `min_fraction` of the largest
 /// group's pixels are cleared. Binning joins pieces a few pixels apart (fingers across a held
 /// part) at the cost of a labelling on a grid `cell`² times smaller than the frame.
-fn keep_main_pieces(m: &mut Mask, cell: u32, min_fraction: f64) {
+pub(crate) fn keep_main_pieces(m: &mut Mask, cell: u32, min_fraction: f64) {
     let (w, h) = (m.width(), m.height());
     let (gw, gh) = (w.div_ceil(cell), h.div_ceil(cell));
     let cell_of = |i: usize| {

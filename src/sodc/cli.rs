@@ -243,6 +243,30 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
             refined.ms / 1e3
         );
     }
+    let held = super::hold::hold_from_frames(
+        &mut asm.items,
+        Some(&mut asm.stats),
+        set.video.num_frames,
+        (set.video.width, set.video.height),
+        ap.piece_gap,
+        ap.exclusive_iou,
+        |_| {
+            Ok(open()?.map(|f| {
+                f.map(|f| (f.index as u32, f.image))
+                    .map_err(anyhow::Error::from)
+            }))
+        },
+        &ap.hold,
+    )?;
+    if held.candidates > 0 {
+        println!(
+            "kept in place: {} of {} object-frames without an item, {} lift footprints ({:.1} s)",
+            held.held,
+            held.candidates,
+            held.lift_footprints,
+            held.ms / 1e3
+        );
+    }
     let source = open()?;
     let opts = WriteOptions {
         yolo: a.yolo,

@@ -491,6 +491,7 @@ fn report(
         "frames: low support",
         "empty mask",
         "lost to overlap",
+        "kept in place (4c)",
     ])];
     for (k, o) in m.objects.iter().enumerate() {
         let s = stats.and_then(|s| s.get(k));
@@ -506,6 +507,7 @@ fn report(
             stat(|s| s.low_support),
             stat(|s| s.empty_mask),
             stat(|s| s.lost_to_overlap),
+            stat(|s| s.held),
         ]));
     }
     p.table(&rows);

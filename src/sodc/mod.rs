@@ -7,6 +7,7 @@ pub mod cli;
 pub mod cluster;
 pub mod dataset;
 pub mod dbscan;
+pub mod hold;
 pub mod metrics;
 pub mod oracle;
 pub mod pipeline;
