@@ -171,6 +171,7 @@ pub(crate) struct ParamsFile {
 }
 
 fn run_cluster(a: ClusterArgs) -> Result<()> {
+    let start = std::time::Instant::now();
     let set = TrackSet::load(&a.tracks)?;
     let file: ParamsFile = match &a.params {
         Some(p) => util::read_json(p)?,
@@ -278,13 +279,17 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
     let frames = source.map(|f| f.map_err(anyhow::Error::from));
     let m = write_dataset(&a.out, frames, &set, &c, &asm, &opts)?;
     println!(
-        "{} objects, {} items over {} frames from {} tracks ({} cluster tracks discarded) in {:.2} s; dataset: {}",
+        "{} objects, {} items over {} frames from {} tracks ({} cluster tracks discarded) in {:.1} s (step 3: {:.1} ms); dataset: {}",
         m.objects.len(),
         m.items,
         m.num_frames,
         m.tracks_total,
         m.cluster_tracks_discarded,
-        c.timings.validate_s + c.timings.frames_s + c.timings.cluster_tracks_s + c.timings.tracks_s,
+        start.elapsed().as_secs_f64(),
+        1e3 * (c.timings.validate_s
+            + c.timings.frames_s
+            + c.timings.cluster_tracks_s
+            + c.timings.tracks_s),
         a.out.display()
     );
     for o in &m.objects {
