@@ -1,5 +1,7 @@
 //! SODC step 4: per frame and object, merge the group's masks by vote into one dataset item.
 
+use std::collections::BTreeMap;
+
 use anyhow::{Context, Result, ensure};
 use image::{GrayImage, Luma};
 use imageproc::region_labelling::{Connectivity, connected_components};
@@ -91,6 +93,20 @@ pub struct DatasetItem {
     pub support: u32,
     /// `support` / cluster tracks of the object: how sure the consolidation is.
     pub score: f32,
+}
+
+/// Each object's items in frame order (indices into `items`).
+pub(crate) fn series_of(items: &[DatasetItem]) -> Vec<Vec<usize>> {
+    let mut by: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+    for (i, it) in items.iter().enumerate() {
+        by.entry(it.label).or_default().push(i);
+    }
+    by.into_values()
+        .map(|mut v| {
+            v.sort_by_key(|&i| items[i].frame);
+            v
+        })
+        .collect()
 }
 
 /// Why an object is absent from a frame, counted per object for the review report.

@@ -222,15 +222,16 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
         crate::video::open(&a.frames, &crate::video::SourceOptions::default())
             .with_context(|| format!("opening the frames {}", a.frames.display()))
     };
+    // `(frame number, image)` from the start, for steps 4b and 4c.
+    let stream = || -> Result<_> {
+        Ok(open()?.map(|f| {
+            f.map(|f| (f.index as u32, f.image))
+                .map_err(anyhow::Error::from)
+        }))
+    };
     let refined = super::refine::refine_from_frames(
         &mut asm.items,
-        |need| {
-            let frames = open()?.map(|f| {
-                f.map(|f| (f.index as u32, f.image))
-                    .map_err(anyhow::Error::from)
-            });
-            super::refine::pick_frames(frames, need)
-        },
+        |need| super::refine::pick_frames(stream()?, need),
         &ap.refine,
         true,
     )?;
@@ -251,12 +252,7 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
         (set.video.width, set.video.height),
         ap.piece_gap,
         ap.exclusive_iou,
-        |_| {
-            Ok(open()?.map(|f| {
-                f.map(|f| (f.index as u32, f.image))
-                    .map_err(anyhow::Error::from)
-            }))
-        },
+        |_| stream(),
         &ap.hold,
     )?;
     if held.candidates > 0 {

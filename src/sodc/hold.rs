@@ -18,7 +18,7 @@ use image::{GrayImage, Luma, RgbImage};
 use imageproc::region_labelling::{Connectivity, connected_components};
 use serde::{Deserialize, Serialize};
 
-use super::assemble::{DatasetItem, ObjectFrameStats, keep_main_pieces};
+use super::assemble::{DatasetItem, ObjectFrameStats, keep_main_pieces, series_of};
 use crate::primitives::{BBox, Mask};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -140,13 +140,9 @@ fn plan(
     anchors: &BTreeSet<usize>,
     p: &HoldParams,
 ) -> Vec<Gap> {
-    let mut series: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
-    for (i, it) in items.iter().enumerate() {
-        series.entry(it.label).or_default().push(i);
-    }
     let mut out = Vec::new();
-    for (&label, ids) in &mut series {
-        ids.sort_by_key(|&i| items[i].frame);
+    for ids in &series_of(items) {
+        let label = items[ids[0]].label;
         // For each position k (items before = ids[..k]), the still reference looking back ...
         let before = |k: usize| {
             (k.saturating_sub(p.lookback)..k)
@@ -294,15 +290,10 @@ where
     if p.lift_search == 0 || num_frames < 3 {
         return Ok(Vec::new());
     }
-    let mut series: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
-    for (i, it) in items.iter().enumerate() {
-        series.entry(it.label).or_default().push(i);
-    }
     // Per object: its first item, the region, and the frames to look for a still, emptied place.
     let mut cands: Vec<(usize, PixelBox, Vec<u32>)> = Vec::new();
     let none = BTreeSet::new();
-    for ids in series.values_mut() {
-        ids.sort_by_key(|&i| items[i].frame);
+    for ids in &series_of(items) {
         let first = &items[ids[0]];
         if first.frame == 0 || is_still(items, ids, 0, 1, &none, p) {
             continue;
@@ -580,6 +571,20 @@ mod tests {
         }
     }
 
+    /// The frames `need` of `frames`, as a video reader yields them.
+    fn stream(
+        frames: &[RgbImage],
+        need: &BTreeSet<u32>,
+    ) -> impl Iterator<Item = Result<(u32, RgbImage)>> + use<> {
+        let v: Vec<Result<(u32, RgbImage)>> = frames
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| need.contains(&(*i as u32)))
+            .map(|(i, f)| Ok((i as u32, f.clone())))
+            .collect();
+        v.into_iter()
+    }
+
     fn run(items: &mut Vec<DatasetItem>, frames: &[RgbImage]) -> HoldStats {
         let mut stats = vec![ObjectFrameStats {
             label: 0,
@@ -593,15 +598,7 @@ mod tests {
             (W, H),
             0.02,
             0.7,
-            |need| {
-                let v: Vec<Result<(u32, RgbImage)>> = frames
-                    .iter()
-                    .enumerate()
-                    .filter(|(i, _)| need.contains(&(*i as u32)))
-                    .map(|(i, f)| Ok((i as u32, f.clone())))
-                    .collect();
-                Ok(v.into_iter())
-            },
+            |need| Ok(stream(frames, need)),
             &HoldParams::default(),
         )
         .unwrap();
@@ -723,15 +720,7 @@ mod tests {
                 (w, h),
                 0.02,
                 0.7,
-                |need| {
-                    let v: Vec<Result<(u32, RgbImage)>> = frames
-                        .iter()
-                        .enumerate()
-                        .filter(|(i, _)| need.contains(&(*i as u32)))
-                        .map(|(i, f)| Ok((i as u32, f.clone())))
-                        .collect();
-                    Ok(v.into_iter())
-                },
+                |need| Ok(stream(&frames, need)),
                 p,
             )
             .unwrap();

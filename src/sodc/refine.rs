@@ -22,7 +22,7 @@ use image::RgbImage;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::assemble::DatasetItem;
+use super::assemble::{DatasetItem, series_of};
 use crate::models::sam::{Embedding, Prompt, Sam};
 use crate::models::{self, ModelId};
 use crate::primitives::{BBox, Mask};
@@ -276,20 +276,6 @@ fn refine_one(
         && ra <= p.max_growth * area
         && ra <= p.max_frame_share * (w * h) as f32;
     Ok(ok.then_some(r.mask))
-}
-
-/// Each object's items in frame order (indices into `items`).
-fn series_of(items: &[DatasetItem]) -> Vec<Vec<usize>> {
-    let mut by: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
-    for (i, it) in items.iter().enumerate() {
-        by.entry(it.label).or_default().push(i);
-    }
-    by.into_values()
-        .map(|mut v| {
-            v.sort_by_key(|&i| items[i].frame);
-            v
-        })
-        .collect()
 }
 
 /// Which items rest, and where each rest is refined.
