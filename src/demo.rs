@@ -55,6 +55,11 @@ pub struct DemoArgs {
     /// Training epochs of each detector (default: `showtell train`'s, 20).
     #[arg(long)]
     pub epochs: Option<usize>,
+    /// Train each detector this many times, with training seeds `seed`, `seed + 1`, …, and
+    /// report every run and the means. The training seed alone moves one detector's mAP@.5 by
+    /// up to 0.2, so a single training cannot settle the SODC/supervised ratio.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=20))]
+    pub train_repeats: u64,
 }
 
 /// What the demo measured, also written as `<out>/summary.json`.
@@ -79,7 +84,52 @@ pub struct DemoSummary {
     pub mod_supervised: Option<DetectorScores>,
     /// `mod_sodc.map50 / mod_supervised.map50` (the goal is ≥ 0.9).
     pub sodc_vs_supervised_map50: Option<f64>,
+    /// Every training seed's scores, with `--train-repeats` above 1.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub repeats: Option<TrainingRepeats>,
     pub stage_seconds: Vec<(String, f64)>,
+}
+
+/// The detectors trained once per training seed (`--train-repeats`), the first being
+/// `mod_supervised` / `mod_sodc` themselves.
+#[derive(Debug, Serialize)]
+pub struct TrainingRepeats {
+    pub train_seeds: Vec<u64>,
+    /// mAP@.5 on the test scenes, one per training seed (empty where that detector was skipped).
+    pub supervised_map50: Vec<f64>,
+    pub sodc_map50: Vec<f64>,
+    pub supervised_mean: Option<f64>,
+    pub sodc_mean: Option<f64>,
+    /// `sodc_mean / supervised_mean`.
+    pub ratio_of_means: Option<f64>,
+    /// `sodc_map50[k] / supervised_map50[k]` per training seed.
+    pub ratios: Vec<f64>,
+}
+
+impl TrainingRepeats {
+    fn new(train_seeds: Vec<u64>, supervised_map50: Vec<f64>, sodc_map50: Vec<f64>) -> Self {
+        let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+        let (supervised_mean, sodc_mean) = (mean(&supervised_map50), mean(&sodc_map50));
+        let ratio_of_means = match (sodc_mean, supervised_mean) {
+            (Some(a), Some(b)) if b > 0.0 => Some(a / b),
+            _ => None,
+        };
+        let ratios = sodc_map50
+            .iter()
+            .zip(&supervised_map50)
+            .filter(|(_, b)| **b > 0.0)
+            .map(|(a, b)| a / b)
+            .collect();
+        Self {
+            train_seeds,
+            supervised_map50,
+            sodc_map50,
+            supervised_mean,
+            sodc_mean,
+            ratio_of_means,
+            ratios,
+        }
+    }
 }
 
 /// A detector trained in the demo and scored with `eval` on the test scenes.
@@ -177,6 +227,28 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     if let Some(r) = summary.sodc_vs_supervised_map50 {
         println!("SODC-trained / supervised mAP@.5: {r:.3} (goal ≥ 0.9)");
+    }
+    if let Some(r) = &summary.repeats {
+        let list = |v: &[f64]| {
+            v.iter()
+                .map(|x| format!("{x:.3}"))
+                .collect::<Vec<_>>()
+                .join(" / ")
+        };
+        println!(
+            "training seeds {}: supervised mAP@.5 {} (mean {}), SODC {} (mean {}); ratio of \
+             means {}",
+            r.train_seeds
+                .iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .join(" / "),
+            list(&r.supervised_map50),
+            fmt_opt(r.supervised_mean),
+            list(&r.sodc_map50),
+            fmt_opt(r.sodc_mean),
+            fmt_opt(r.ratio_of_means)
+        );
     }
     if let Some(s) = &summary.sodc {
         println!(
@@ -293,7 +365,7 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
 
     // 5. The detector: trained on the demonstration's ground truth (reference) and on the SODC
     // dataset, each scored on the test scenes.
-    let (mut mod_supervised, mut mod_sodc) = (None, None);
+    let (mut mod_supervised, mut mod_sodc, mut repeats) = (None, None, None);
     let mut sheets_mod: Vec<(String, String)> = Vec::new();
     if !a.skip_train {
         let t = Instant::now();
@@ -305,37 +377,65 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
             seed: a.seed,
             ..TrainOptions::default()
         };
-        let mut run = |what: &str, dataset: &Path, name: &str, classes: &[(i64, i64)]| {
-            let (scores, sheet) = train_and_score(
-                what,
-                dataset,
-                &data.join(format!("mod_{name}")),
-                &backbone,
-                &opts,
-                &test,
-                &test_gt,
-                classes,
-                &out.join(format!("mod_{name}_sheet.png")),
+        // Training `k` (0-based) uses training seed `seed + k`; the first run is the one the
+        // report shows in full, the others keep their model, results and sheet in their model
+        // directory.
+        let mut run = |what: &str, dataset: &Path, name: &str, classes: &[(i64, i64)], k: u64| {
+            let opts = TrainOptions {
+                seed: a.seed + k,
+                ..opts.clone()
+            };
+            let (model_dir, sheet) = if k == 0 {
+                let sheet = out.join(format!("mod_{name}_sheet.png"));
+                (data.join(format!("mod_{name}")), sheet)
+            } else {
+                let dir = data.join(format!("mod_{name}_train_seed_{}", opts.seed));
+                (dir.clone(), dir.join("sheet.png"))
+            };
+            let (scores, file) = train_and_score(
+                what, dataset, &model_dir, &backbone, &opts, &test, &test_gt, classes, &sheet,
             )?;
-            sheets_mod.push((sheet, format!("detector trained on {what}")));
+            if k == 0 {
+                sheets_mod.push((file, format!("detector trained on {what}")));
+            }
             anyhow::Ok(scores)
         };
-        if !a.skip_supervised {
-            let same: Vec<(i64, i64)> = test_gt.categories.iter().map(|c| (c.id, c.id)).collect();
-            mod_supervised = Some(run(
-                "the ground truth (supervised MOD)",
-                &demo_dir.join("coco_gt.json"),
-                "supervised",
-                &same,
-            )?);
+        let same: Vec<(i64, i64)> = test_gt.categories.iter().map(|c| (c.id, c.id)).collect();
+        let (mut sup_map50, mut sodc_map50) = (Vec::new(), Vec::new());
+        for k in 0..a.train_repeats {
+            if !a.skip_supervised {
+                let s = run(
+                    "the ground truth (supervised MOD)",
+                    &demo_dir.join("coco_gt.json"),
+                    "supervised",
+                    &same,
+                    k,
+                )?;
+                sup_map50.push(s.eval.map50);
+                if k == 0 {
+                    mod_supervised = Some(s);
+                }
+            }
+            if sodc.is_some() {
+                let s = run(
+                    "the SODC dataset",
+                    &data.join("sodc"),
+                    "sodc",
+                    &sodc_labels,
+                    k,
+                )?;
+                sodc_map50.push(s.eval.map50);
+                if k == 0 {
+                    mod_sodc = Some(s);
+                }
+            }
         }
-        if sodc.is_some() {
-            mod_sodc = Some(run(
-                "the SODC dataset",
-                &data.join("sodc"),
-                "sodc",
-                &sodc_labels,
-            )?);
+        if a.train_repeats > 1 {
+            repeats = Some(TrainingRepeats::new(
+                (0..a.train_repeats).map(|k| a.seed + k).collect(),
+                sup_map50,
+                sodc_map50,
+            ));
         }
         timed("detector: train and detect on the test scenes", t);
     }
@@ -360,11 +460,16 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
         mod_sodc,
         mod_supervised,
         sodc_vs_supervised_map50,
+        repeats,
         stage_seconds: stages,
     };
     util::write_json(&out.join("summary.json"), &summary)?;
     write_report(out, &summary, &gt, &res, &set.scenes, &sheets, &sheets_mod)?;
     Ok(summary)
+}
+
+fn fmt_opt(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"))
 }
 
 /// Ground truth as detections with score 1: a perfect detector.
@@ -660,6 +765,35 @@ fn write_report(
                 "SODC-trained / supervised mAP@.5 = {r:.3} (the paper's goal: ≥ 0.9)."
             ));
         }
+        if let Some(r) = &s.repeats {
+            p.h3("Every training seed (`--train-repeats`)");
+            p.note(
+                "The same data trained again with other training seeds: one training's mAP@.5 \
+                 moves with the seed alone, so the ratio to trust is the ratio of the means.",
+            );
+            let at = |v: &[f64], k: usize| v.get(k).map_or("-".to_string(), |x| format!("{x:.3}"));
+            let mut rows = vec![row([
+                "training seed",
+                "supervised mAP@.5",
+                "SODC mAP@.5",
+                "SODC / supervised",
+            ])];
+            for (k, seed) in r.train_seeds.iter().enumerate() {
+                rows.push(vec![
+                    seed.to_string(),
+                    at(&r.supervised_map50, k),
+                    at(&r.sodc_map50, k),
+                    at(&r.ratios, k),
+                ]);
+            }
+            rows.push(vec![
+                "mean".to_string(),
+                fmt_opt(r.supervised_mean),
+                fmt_opt(r.sodc_mean),
+                format!("{} (ratio of the means)", fmt_opt(r.ratio_of_means)),
+            ]);
+            p.table(&rows);
+        }
         for (file, caption) in mod_sheets {
             p.img(
                 file,
@@ -679,4 +813,26 @@ fn write_report(
         s.showtell_version, s.showtell_source_sha256
     ));
     p.write(&out.join("index.html"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn repeats_report_means_and_the_ratio_of_the_means() {
+        let r = TrainingRepeats::new(vec![2, 3, 4], vec![0.8, 0.6, 0.7], vec![0.6, 0.6, 0.6]);
+        assert!((r.supervised_mean.unwrap() - 0.7).abs() < 1e-12);
+        assert!((r.sodc_mean.unwrap() - 0.6).abs() < 1e-12);
+        // The ratio of the means, not the mean of the ratios (0.869…).
+        assert!((r.ratio_of_means.unwrap() - 0.6 / 0.7).abs() < 1e-12);
+        assert_eq!(r.ratios.len(), 3);
+        assert!((r.ratios[1] - 1.0).abs() < 1e-12);
+        // A detector that was skipped: no mean, no ratio.
+        let r = TrainingRepeats::new(vec![0, 1], vec![0.5, 0.7], vec![]);
+        assert!(r.sodc_mean.is_none() && r.ratio_of_means.is_none() && r.ratios.is_empty());
+        // A supervised mAP of 0 gives no ratio rather than infinity.
+        let r = TrainingRepeats::new(vec![0], vec![0.0], vec![0.3]);
+        assert!(r.ratio_of_means.is_none() && r.ratios.is_empty());
+    }
 }

@@ -63,6 +63,52 @@ fn demo_runs_end_to_end_and_the_oracle_is_perfect() {
     assert!(html.matches("<img").count() >= 5);
 }
 
+/// `--train-repeats`: each detector trained once per training seed, all of them reported.
+#[test]
+fn demo_train_repeats_trains_once_per_seed_and_reports_the_means() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report");
+    let status = Command::new(env!("CARGO_BIN_EXE_showtell"))
+        .args(["demo", "--skip-sodc", "--test-scenes", "1", "--epochs", "2"])
+        .args(["--seed", "3", "--train-repeats", "2", "--out"])
+        .arg(&out)
+        .env("SHOWTELL_NO_PROGRESS", "1")
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let r = &summary["repeats"];
+    assert_eq!(r["train_seeds"], serde_json::json!([3, 4]), "{r}");
+    let maps: Vec<f64> = r["supervised_map50"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(maps.len(), 2, "{r}");
+    // The first training is the one reported in full.
+    assert_eq!(
+        maps[0],
+        summary["mod_supervised"]["map50"].as_f64().unwrap()
+    );
+    let mean = r["supervised_mean"].as_f64().unwrap();
+    assert!((mean - (maps[0] + maps[1]) / 2.0).abs() < 1e-12, "{r}");
+    // No SODC stage: no SODC runs and no ratio.
+    assert_eq!(r["sodc_map50"], serde_json::json!([]), "{r}");
+    assert!(r["ratio_of_means"].is_null(), "{r}");
+    // The second training's model was written where the report says, and it is a different
+    // training (its own seed in model.json).
+    let model = out.join("data/mod_supervised_train_seed_4/model.json");
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&model).unwrap()).unwrap();
+    assert_eq!(m["training"]["seed"], 4, "{}", model.display());
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(
+        html.contains("Every training seed"),
+        "report lacks the repeats table"
+    );
+}
+
 #[test]
 fn demo_rejects_bad_arguments_clearly() {
     let out = Command::new(env!("CARGO_BIN_EXE_showtell"))
@@ -72,4 +118,15 @@ fn demo_rejects_bad_arguments_clearly() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("juggling") && err.contains("sort"), "{err}");
+
+    let out = Command::new(env!("CARGO_BIN_EXE_showtell"))
+        .args(["demo", "--train-repeats", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--train-repeats") && err.contains("0"),
+        "{err}"
+    );
 }
