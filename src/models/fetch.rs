@@ -19,7 +19,7 @@ use super::manifest::{Conversion, Manager, Manifest, Package};
 use super::{MODEL_FILE, ModelId};
 use crate::util;
 
-const ASSET_FILE: &str = "asset.json";
+pub(crate) const ASSET_FILE: &str = "asset.json";
 
 /// What an installed model directory records about itself.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

@@ -107,6 +107,45 @@ impl ModelPaths {
     pub fn root(&self) -> &Path {
         &self.root
     }
+
+    /// What each requested model is, from its install record: outputs that a model shaped
+    /// record these, so a dataset or detector names the exact weights behind it.
+    pub fn refs(&self) -> Result<Vec<ModelRef>> {
+        self.dirs
+            .iter()
+            .map(|(id, dir)| {
+                let path = dir.join(fetch::ASSET_FILE);
+                let rec: fetch::AssetRecord = crate::util::read_json(&path)?;
+                let onnx = rec
+                    .files
+                    .iter()
+                    .find(|f| f.name == MODEL_FILE)
+                    .with_context(|| format!("{}: no {MODEL_FILE} recorded", path.display()))?;
+                Ok(ModelRef {
+                    id: id.as_str().to_string(),
+                    source_sha256: rec.source_sha256,
+                    onnx_sha256: onnx.sha256.clone(),
+                })
+            })
+            .collect()
+    }
+}
+
+/// A pinned model as used: its id, the SHA-256 of the source file the manifest pins, and of the
+/// ONNX file that ran (as recorded when it was installed and converted).
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct ModelRef {
+    pub id: String,
+    pub source_sha256: String,
+    pub onnx_sha256: String,
+}
+
+/// `a` and `b` together, each model once (sorted by id).
+pub fn merge_refs(a: &[ModelRef], b: &[ModelRef]) -> Vec<ModelRef> {
+    let mut all: Vec<ModelRef> = a.iter().chain(b).cloned().collect();
+    all.sort();
+    all.dedup();
+    all
 }
 
 /// The cache directory: `$SHOWTELL_MODELS`, else `<user cache dir>/showtell/models`.

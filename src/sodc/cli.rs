@@ -271,6 +271,7 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
         tracks: Some(input_ref(&a.tracks)?),
         jpeg_quality: None,
         sampling: None,
+        models: refined.models.clone(),
     };
     let frames = source.map(|f| f.map_err(anyhow::Error::from));
     let m = write_dataset(&a.out, frames, &set, &c, &asm, &opts)?;

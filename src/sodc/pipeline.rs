@@ -189,6 +189,10 @@ pub fn run_pipeline(
     let t = Instant::now();
     let paths = models::ensure(&[ModelId::EfficientNetLite0])?;
     let ex = FeatureExtractor::load(&paths, cfg.tracker.features.clone())?;
+    let mut used_models = paths.refs()?;
+    if matches!(cfg.seeds, SeedSource::Hands(_)) {
+        used_models = models::merge_refs(&used_models, &models::ensure(&hands::MODELS)?.refs()?);
+    }
     let track_key = util::sha256_bytes(
         format!(
             "{seed_key}\n{}\n{}",
@@ -280,6 +284,7 @@ pub fn run_pipeline(
         }),
         jpeg_quality: None,
         sampling: Some(sv.sampling.clone()),
+        models: models::merge_refs(&used_models, &refined.models),
     };
     let manifest = write_dataset(out, frames, &tracks, &c, &asm, &opts)?;
     super::seed::sheet::write_seed_sheet(&seeds, &sv, 24, &out.join("review/seeds.png"))?;
