@@ -162,6 +162,41 @@ fn input_ref(path: &Path) -> Result<InputRef> {
     })
 }
 
+/// Refuse frames that are not the ones the tracks were made on, before any work: steps 4b–4
+/// read them by frame number. `showtell sodc` tracks a video sampled to 10 fps and at most
+/// 640 px, so its tracks do not fit the video read at its own rate and size.
+fn frames_match_tracks(
+    info: &crate::video::VideoInfo,
+    set: &TrackSet,
+    frames: &Path,
+    tracks: &Path,
+) -> Result<()> {
+    let v = &set.video;
+    let (n, w, h) = (info.selected.len(), info.output_width, info.output_height);
+    if n == v.num_frames as usize && (w, h) == (v.width, v.height) {
+        return Ok(());
+    }
+    let rate = if v.fps > 0.0 {
+        format!(" at {} fps", v.fps)
+    } else {
+        String::new()
+    };
+    anyhow::bail!(
+        "{}: {n} frames of {w}x{h} ({} fps), but the tracks {} were made on {} frames of \
+         {}x{}{rate}. Give the frames the tracks were made on (for tracks from `showtell sodc`, \
+         which samples the video first: `showtell video frames VIDEO --fps {} --max-side {} \
+         --out DIR`)",
+        frames.display(),
+        info.fps,
+        tracks.display(),
+        v.num_frames,
+        v.width,
+        v.height,
+        if v.fps > 0.0 { v.fps } else { 10.0 },
+        v.width.max(v.height)
+    )
+}
+
 /// Steps 3–4 parameters as a JSON file (`--params`): `{"cluster": {...}, "assemble": {...}}`.
 #[derive(serde::Deserialize, Default)]
 #[serde(default)]
@@ -216,12 +251,13 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
     if let Some(v) = a.min_support {
         ap.min_support = v;
     }
-    let c = cluster(&set, &cp)?;
-    let mut asm = assemble(&set, &c, &ap)?;
     let open = || {
         crate::video::open(&a.frames, &crate::video::SourceOptions::default())
             .with_context(|| format!("opening the frames {}", a.frames.display()))
     };
+    frames_match_tracks(open()?.info(), &set, &a.frames, &a.tracks)?;
+    let c = cluster(&set, &cp)?;
+    let mut asm = assemble(&set, &c, &ap)?;
     // `(frame number, image)` from the start, for steps 4b and 4c.
     let stream = || -> Result<_> {
         Ok(open()?.map(|f| {

@@ -1,0 +1,116 @@
+//! `showtell sodc cluster` as a user runs it: real processes on a small synthetic video.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn showtell(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_showtell"))
+        .args(args)
+        .current_dir(dir)
+        .env("SHOWTELL_NO_PROGRESS", "1")
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap()
+}
+
+fn ok(args: &[&str], dir: &Path) -> String {
+    let out = showtell(args, dir);
+    assert!(
+        out.status.success(),
+        "showtell {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Steps 4b–4 read the frames by number, so frames other than the tracks' are refused up front
+/// (a folder sampled at another rate here), with both sides named, and nothing is written.
+#[test]
+fn cluster_builds_a_dataset_and_refuses_frames_the_tracks_were_not_made_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    ok(
+        &[
+            "synth",
+            "--preset",
+            "sort",
+            "--seed",
+            "0",
+            "--objects",
+            "2",
+            "--seconds",
+            "6",
+            "--width",
+            "320",
+            "--height",
+            "240",
+            "--out",
+            "demo",
+        ],
+        d,
+    );
+    ok(
+        &[
+            "sodc",
+            "oracle",
+            "--gt",
+            "demo/gt.json",
+            "--out",
+            "t.json.gz",
+        ],
+        d,
+    );
+    let said = ok(
+        &[
+            "sodc",
+            "cluster",
+            "--tracks",
+            "t.json.gz",
+            "--frames",
+            "demo/video.mp4",
+            "--out",
+            "ds",
+        ],
+        d,
+    );
+    assert!(
+        said.contains("2 objects, 120 items over 60 frames"),
+        "{said}"
+    );
+    assert!(d.join("ds/annotations.json").is_file());
+
+    ok(
+        &[
+            "video",
+            "frames",
+            "demo/video.mp4",
+            "--fps",
+            "5",
+            "--out",
+            "half",
+        ],
+        d,
+    );
+    let out = showtell(
+        &[
+            "sodc",
+            "cluster",
+            "--tracks",
+            "t.json.gz",
+            "--frames",
+            "half",
+            "--out",
+            "ds2",
+        ],
+        d,
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("half: 30 frames of 320x240")
+            && err.contains("were made on 60 frames of 320x240 at 10 fps")
+            && err.contains("--fps 10"),
+        "{err}"
+    );
+    assert!(!d.join("ds2").exists(), "a refused run left {}", "ds2");
+}
