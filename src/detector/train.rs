@@ -77,7 +77,9 @@ impl Default for TrainOptions {
             // the SODC-trained one on two seeds (0.764/0.698/0.688 → 0.701/0.674/0.755), likely
             // because longer training learns the SODC labels' misses as background. Validating
             // and saving an average of the weights (EMA, decay 0.99 per step) was tried too and
-            // scored lower at seeds 1/2 (0.756/0.731 → 0.749/0.712), so it was not kept.
+            // scored lower at seeds 1/2 (0.756/0.731 → 0.749/0.712), so it was not kept; so did
+            // the plain mean of the last 10 epochs' weights (SWA; demo seed 0, training seeds
+            // 0/1/2: 0.837/0.752/0.768 → 0.831/0.748/0.730).
             epochs: 20,
             batch_size: 10,
             lr: 3e-4,
