@@ -108,8 +108,8 @@ impl ModelPaths {
         &self.root
     }
 
-    /// What each requested model is, from its install record: outputs that a model shaped
-    /// record these, so a dataset or detector names the exact weights behind it.
+    /// What each requested model is, from its install record, so that an output (a dataset)
+    /// names the exact weights that shaped it.
     pub fn refs(&self) -> Result<Vec<ModelRef>> {
         self.dirs
             .iter()
