@@ -401,42 +401,41 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
             anyhow::Ok(scores)
         };
         let same: Vec<(i64, i64)> = test_gt.categories.iter().map(|c| (c.id, c.id)).collect();
-        let (mut sup_map50, mut sodc_map50) = (Vec::new(), Vec::new());
+        // The two detectors, each trained once per repeat (supervised first, as before).
+        let (sup_data, sodc_data) = (demo_dir.join("coco_gt.json"), data.join("sodc"));
+        let jobs = [
+            (!a.skip_supervised).then_some((
+                "the ground truth (supervised MOD)",
+                &sup_data,
+                "supervised",
+                same.as_slice(),
+            )),
+            sodc.is_some().then_some((
+                "the SODC dataset",
+                &sodc_data,
+                "sodc",
+                sodc_labels.as_slice(),
+            )),
+        ];
+        let mut runs: [Vec<DetectorScores>; 2] = Default::default();
         for k in 0..a.train_repeats {
-            if !a.skip_supervised {
-                let s = run(
-                    "the ground truth (supervised MOD)",
-                    &demo_dir.join("coco_gt.json"),
-                    "supervised",
-                    &same,
-                    k,
-                )?;
-                sup_map50.push(s.eval.map50);
-                if k == 0 {
-                    mod_supervised = Some(s);
-                }
-            }
-            if sodc.is_some() {
-                let s = run(
-                    "the SODC dataset",
-                    &data.join("sodc"),
-                    "sodc",
-                    &sodc_labels,
-                    k,
-                )?;
-                sodc_map50.push(s.eval.map50);
-                if k == 0 {
-                    mod_sodc = Some(s);
+            for (job, done) in jobs.iter().zip(&mut runs) {
+                if let Some((what, dataset, name, classes)) = job {
+                    done.push(run(what, dataset, name, classes, k)?);
                 }
             }
         }
+        let map50 = |v: &[DetectorScores]| v.iter().map(|s| s.eval.map50).collect::<Vec<_>>();
         if a.train_repeats > 1 {
             repeats = Some(TrainingRepeats::new(
                 (0..a.train_repeats).map(|k| a.seed + k).collect(),
-                sup_map50,
-                sodc_map50,
+                map50(&runs[0]),
+                map50(&runs[1]),
             ));
         }
+        let [sup_runs, sodc_runs] = runs;
+        mod_supervised = sup_runs.into_iter().next();
+        mod_sodc = sodc_runs.into_iter().next();
         timed("detector: train and detect on the test scenes", t);
     }
     let sodc_vs_supervised_map50 = match (&mod_sodc, &mod_supervised) {
