@@ -35,6 +35,19 @@ fn hands_seeder_finds_the_kettle_and_the_mug() {
     let seeder = HandsSeeder::load(&ensure(&hands::MODELS).unwrap(), cfg).unwrap();
     let (set, report) = seeder.run(&video).unwrap();
     println!("{}", report.summary());
+    // The seeds name the models that made them, so a dataset built from cached seeds can too.
+    let mut ids: Vec<&str> = set.models.iter().map(|m| m.id.as_str()).collect();
+    ids.sort();
+    let mut want: Vec<&str> = hands::MODELS.iter().map(|m| m.as_str()).collect();
+    want.sort();
+    assert_eq!(ids, want);
+    for m in &set.models {
+        assert_eq!(
+            set.inputs.get(&format!("model:{}", m.id)),
+            Some(&m.onnx_sha256)
+        );
+        assert_eq!(m.source_sha256.len(), 64, "{m:?}");
+    }
     let examined: BTreeSet<u32> = report.sam_frames.iter().copied().collect();
     let s = score_boxes(&set, &ann, Some(&examined)).unwrap();
     println!("{}", s.summary());

@@ -23,19 +23,15 @@ fn ok(args: &[&str], dir: &Path) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-/// Steps 4b–4 read the frames by number, so frames other than the tracks' are refused up front
-/// (a folder sampled at another rate here), with both sides named, and nothing is written.
-#[test]
-fn cluster_builds_a_dataset_and_refuses_frames_the_tracks_were_not_made_on() {
-    let tmp = tempfile::tempdir().unwrap();
-    let d = tmp.path();
+/// A 6 s, 320×240 `sort` demonstration of 2 objects (60 frames) in `dir/demo`.
+fn synth_small(dir: &Path, seed: &str) {
     ok(
         &[
             "synth",
             "--preset",
             "sort",
             "--seed",
-            "0",
+            seed,
             "--objects",
             "2",
             "--seconds",
@@ -47,8 +43,17 @@ fn cluster_builds_a_dataset_and_refuses_frames_the_tracks_were_not_made_on() {
             "--out",
             "demo",
         ],
-        d,
+        dir,
     );
+}
+
+/// Steps 4b–4 read the frames by number, so frames other than the tracks' are refused up front
+/// (a folder sampled at another rate here), with both sides named, and nothing is written.
+#[test]
+fn cluster_builds_a_dataset_and_refuses_frames_the_tracks_were_not_made_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    synth_small(d, "0");
     ok(
         &[
             "sodc",
@@ -113,4 +118,67 @@ fn cluster_builds_a_dataset_and_refuses_frames_the_tracks_were_not_made_on() {
         "{err}"
     );
     assert!(!d.join("ds2").exists(), "a refused run left {}", "ds2");
+}
+
+/// Stage by stage (`sodc oracle` seeds, `sodc track`, `sodc cluster`), the dataset still names
+/// the tracker's backbone: the tracks carry it from `sodc track` to `sodc cluster`.
+#[test]
+fn a_dataset_clustered_from_tracked_seeds_names_the_trackers_backbone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    synth_small(d, "1");
+    ok(
+        &[
+            "sodc",
+            "oracle",
+            "--gt",
+            "demo/gt.json",
+            "--out",
+            "oracle_tracks.json.gz",
+            "--seeds-out",
+            "seeds.json",
+        ],
+        d,
+    );
+    ok(
+        &[
+            "sodc",
+            "track",
+            "--video",
+            "demo/video.mp4",
+            "--seeds",
+            "seeds.json",
+            "--out",
+            "t.json.gz",
+            "--no-cache",
+        ],
+        d,
+    );
+    ok(
+        &[
+            "sodc",
+            "cluster",
+            "--tracks",
+            "t.json.gz",
+            "--frames",
+            "demo/video.mp4",
+            "--out",
+            "ds",
+        ],
+        d,
+    );
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("ds/manifest.json")).unwrap()).unwrap();
+    let models = manifest["models"].as_array().expect("manifest models");
+    let backbone = models
+        .iter()
+        .find(|m| m["id"] == "efficientnet_lite0")
+        .unwrap_or_else(|| panic!("no backbone in {models:?}"));
+    for key in ["source_sha256", "onnx_sha256"] {
+        let h = backbone[key].as_str().unwrap();
+        assert!(
+            h.len() == 64 && h.bytes().all(|b| b.is_ascii_hexdigit()),
+            "{key}: {h}"
+        );
+    }
 }

@@ -111,10 +111,15 @@ impl ModelPaths {
     /// What each requested model is, from its install record, so that an output (a dataset)
     /// names the exact weights that shaped it.
     pub fn refs(&self) -> Result<Vec<ModelRef>> {
-        self.dirs
-            .iter()
-            .map(|(id, dir)| {
-                let path = dir.join(fetch::ASSET_FILE);
+        let ids: Vec<ModelId> = self.dirs.keys().copied().collect();
+        self.refs_of(&ids)
+    }
+
+    /// [`Self::refs`] of just `ids` (each must have been requested).
+    pub fn refs_of(&self, ids: &[ModelId]) -> Result<Vec<ModelRef>> {
+        ids.iter()
+            .map(|&id| {
+                let path = self.dir(id)?.join(fetch::ASSET_FILE);
                 let rec: fetch::AssetRecord = crate::util::read_json(&path)?;
                 let onnx = rec
                     .files

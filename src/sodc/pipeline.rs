@@ -189,10 +189,7 @@ pub fn run_pipeline(
     let t = Instant::now();
     let paths = models::ensure(&[ModelId::EfficientNetLite0])?;
     let ex = FeatureExtractor::load(&paths, cfg.tracker.features.clone())?;
-    let mut used_models = paths.refs()?;
-    if matches!(cfg.seeds, SeedSource::Hands(_)) {
-        used_models = models::merge_refs(&used_models, &models::ensure(&hands::MODELS)?.refs()?);
-    }
+    let used_models = models::merge_refs(&paths.refs()?, &seeds.models);
     let track_key = util::sha256_bytes(
         format!(
             "{seed_key}\n{}\n{}",
@@ -232,6 +229,7 @@ pub fn run_pipeline(
                 track_seeds(frames, &seeds, &ex, &cfg.tracker, &store, cfg.progress)?;
             set.video.sha256 = Some(video_sha.clone());
             set.video.path = Some(video.display().to_string());
+            set.models = used_models.clone();
             if let Some(p) = &track_path {
                 set.save(p)?;
             }

@@ -137,19 +137,17 @@ pub fn run_seed(a: SeedArgs) -> Result<()> {
             input
                 .validate(&video)
                 .with_context(|| format!("seeds file {}", f.display()))?;
-            let sam_paths;
-            let sam = if input.needs_sam() {
-                sam_paths = models::ensure(&[ModelId::SamEncoder, ModelId::SamDecoder])?;
-                Some(Sam::load(&sam_paths)?)
+            let sam_ids = [ModelId::SamEncoder, ModelId::SamDecoder];
+            let sam_paths = if input.needs_sam() {
+                Some(models::ensure(&sam_ids)?)
             } else {
                 None
             };
+            let sam = sam_paths.as_ref().map(Sam::load).transpose()?;
             let mut set = file_seeds_from(f, &video, sam.as_ref())?;
-            if sam.is_some() {
-                set.inputs.extend(model_hashes(
-                    &models::ensure(&[ModelId::SamEncoder, ModelId::SamDecoder])?,
-                    &[ModelId::SamEncoder, ModelId::SamDecoder],
-                )?);
+            if let Some(paths) = &sam_paths {
+                set.inputs.extend(model_hashes(paths, &sam_ids)?);
+                set.models = paths.refs_of(&sam_ids)?;
             }
             finish(&set, &video, &a)?;
             return Ok(());

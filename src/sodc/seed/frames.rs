@@ -171,24 +171,14 @@ pub fn input_sha256(path: &Path) -> Result<String> {
     Ok(util::sha256_bytes(manifest.as_bytes()))
 }
 
-/// `models::fetch` writes this record beside every installed model (its constant is private).
-const ASSET_FILE: &str = "asset.json";
-
 /// SHA-256 of the installed model files, keyed `model:<id>` (from each model's `asset.json`).
 pub fn model_hashes(
     paths: &ModelPaths,
     ids: &[ModelId],
 ) -> Result<std::collections::BTreeMap<String, String>> {
-    let mut out = std::collections::BTreeMap::new();
-    for &id in ids {
-        let rec: crate::models::fetch::AssetRecord =
-            util::read_json(&paths.dir(id)?.join(ASSET_FILE))?;
-        let f = rec
-            .files
-            .iter()
-            .find(|f| f.name == crate::models::MODEL_FILE)
-            .with_context(|| format!("model {id}: no {} recorded", crate::models::MODEL_FILE))?;
-        out.insert(format!("model:{id}"), f.sha256.clone());
-    }
-    Ok(out)
+    Ok(paths
+        .refs_of(ids)?
+        .into_iter()
+        .map(|r| (format!("model:{}", r.id), r.onnx_sha256))
+        .collect())
 }

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use super::frames::{SeedVideo, model_hashes};
 use super::grasp::{self, GraspGeometry, GraspRules, GripContext, MaskRules, MaskStats, Rejection};
 use super::{Seed, SeedSet};
-use crate::models::{Hand, HandDetector, ModelId, ModelPaths, Prompt, Sam};
+use crate::models::{Hand, HandDetector, ModelId, ModelPaths, ModelRef, Prompt, Sam};
 use crate::primitives::{BBox, Mask, Side, draw::evenly_spaced};
 use crate::sodc::track::HandBox;
 use crate::util;
@@ -218,6 +218,7 @@ pub struct HandsSeeder {
     pub sam: Sam,
     pub cfg: HandsConfig,
     inputs: BTreeMap<String, String>,
+    models: Vec<ModelRef>,
 }
 
 impl HandsSeeder {
@@ -229,6 +230,7 @@ impl HandsSeeder {
             sam: Sam::load(paths)?,
             cfg,
             inputs: model_hashes(paths, &MODELS)?,
+            models: paths.refs_of(&MODELS)?,
         })
     }
 
@@ -577,6 +579,7 @@ impl HandsSeeder {
         let mut set = SeedSet::new(video.video.clone(), self.producer(), seeds);
         set.sampling = Some(video.sampling.clone());
         set.inputs = self.inputs.clone();
+        set.models = self.models.clone();
         for (_, o) in obs {
             if !o.is_empty() {
                 report.frames_with_hands += 1;

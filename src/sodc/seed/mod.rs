@@ -27,6 +27,7 @@ use anyhow::{Context, Result, ensure};
 use serde::{Deserialize, Serialize};
 
 use super::track::{HandBox, VideoRef};
+use crate::models::ModelRef;
 use crate::primitives::{BBox, CocoRle, Side};
 
 pub const SEEDSET_FORMAT: &str = "showtell-seeds/1";
@@ -60,6 +61,10 @@ pub struct SeedSet {
     /// SHA-256 of what else the seeds depend on (model files, a seeds file, a ground truth).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub inputs: BTreeMap<String, String>,
+    /// The pinned models the seeder ran, so that a dataset made from these seeds names them
+    /// (even when the seeds come from a cache or a file).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub models: Vec<ModelRef>,
 }
 
 /// Which source frames, at which size, a seeder read.
@@ -97,6 +102,7 @@ impl SeedSet {
             hands: Vec::new(),
             sampling: None,
             inputs: BTreeMap::new(),
+            models: Vec::new(),
         }
     }
 

@@ -70,7 +70,8 @@ impl TuneArgs {
         Ok(c)
     }
 
-    fn setup(&self) -> Result<(TrackerConfig, FeatureExtractor)> {
+    /// The tracker's config and backbone, and the backbone's record (for the outputs).
+    fn setup(&self) -> Result<(TrackerConfig, FeatureExtractor, Vec<models::ModelRef>)> {
         let cfg = self.config()?;
         let threads = self
             .threads
@@ -83,7 +84,7 @@ impl TuneArgs {
             .ok();
         let paths = models::ensure(&[ModelId::EfficientNetLite0])?;
         let ex = FeatureExtractor::load(&paths, cfg.features.clone())?;
-        Ok((cfg, ex))
+        Ok((cfg, ex, paths.refs()?))
     }
 }
 
@@ -125,7 +126,7 @@ pub fn run_track(a: TrackArgs) -> Result<()> {
         "{} holds no seeds: nothing to track",
         a.seeds.display()
     );
-    let (cfg, ex) = a.tune.setup()?;
+    let (cfg, ex, backbone) = a.tune.setup()?;
     let v = &seeds.video;
     // Read the frames the way the seeder did: its rate and its frame size.
     let fps = match a.fps {
@@ -202,6 +203,7 @@ pub fn run_track(a: TrackArgs) -> Result<()> {
         fps: if v.fps > 0.0 { v.fps } else { info.fps },
         ..v.clone()
     };
+    set.models = models::merge_refs(&backbone, &set.models);
     set.save(&a.out)?;
     timings.total_ms = start.elapsed().as_secs_f64() * 1e3;
     if let Some(p) = &a.timings {
@@ -238,7 +240,7 @@ pub struct TrackVosArgs {
 }
 
 pub fn run_track_vos(a: TrackVosArgs) -> Result<()> {
-    let (cfg, ex) = a.tune.setup()?;
+    let (cfg, ex, _) = a.tune.setup()?;
     let r = vos::track_folder(&a.frames, &a.first_mask, &ex, &cfg, true)?;
     vos::write_masks(&a.out, &r)?;
     if let Some(p) = &a.timings {

@@ -117,6 +117,10 @@ pub struct TrackSet {
     /// Hands seen per frame (empty when the seeder reports none).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub hands: Vec<HandBox>,
+    /// The pinned models behind these tracks (the tracker's backbone and the seeds' models),
+    /// so that a dataset clustered from them names them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub models: Vec<crate::models::ModelRef>,
 }
 
 impl TrackSet {
@@ -127,6 +131,7 @@ impl TrackSet {
             producer: producer.into(),
             tracks,
             hands: Vec::new(),
+            models: Vec::new(),
         }
     }
 

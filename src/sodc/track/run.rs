@@ -218,6 +218,7 @@ pub fn pass_seeds(set: &SeedSet) -> Result<Vec<(SeedRef, PassSeed)>> {
 pub fn track_set(seeds: &SeedSet, video: VideoRef, tracks: Vec<Track>) -> Result<TrackSet> {
     let mut set = TrackSet::new(video, PRODUCER, tracks);
     set.hands = seeds.hands.clone();
+    set.models = seeds.models.clone();
     set.validate()?;
     Ok(set)
 }
