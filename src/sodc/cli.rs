@@ -291,11 +291,13 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
         |_| stream(),
         &ap.hold,
     )?;
-    if held.candidates > 0 {
+    if held.candidates + held.shrunk > 0 {
         println!(
-            "kept in place: {} of {} object-frames without an item, {} lift footprints ({:.1} s)",
+            "kept in place: {} of {} object-frames without an item, {} of {} shrunk items restored, {} lift footprints ({:.1} s)",
             held.held,
             held.candidates,
+            held.restored,
+            held.shrunk,
             held.lift_footprints,
             held.ms / 1e3
         );
@@ -307,7 +309,7 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
         tracks: Some(input_ref(&a.tracks)?),
         jpeg_quality: None,
         sampling: None,
-        models: refined.models.clone(),
+        models: crate::models::merge_refs(&set.models, &refined.models),
     };
     let frames = source.map(|f| f.map_err(anyhow::Error::from));
     let m = write_dataset(&a.out, frames, &set, &c, &asm, &opts)?;

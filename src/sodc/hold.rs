@@ -8,7 +8,8 @@
 //! a pixel test: a frame with no item of the object takes the mask of its last still item before
 //! (or first after) the gap, cut to the pixels that have not changed since. A moved object leaves
 //! the table behind, a hand over it changes its pixels, and a moving camera changes everything,
-//! so in all three cases nothing is added.
+//! so in all three cases nothing is added. The same test restores an item that shrank to a part
+//! of the object while it lay still ([`HoldParams::max_shrink`]).
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::time::Instant;
@@ -44,6 +45,12 @@ pub struct HoldParams {
     /// that item. That footprint becomes a still reference at frame 0 (0: no search).
     pub lift_search: u32,
     pub lift_margin: f32,
+    /// An item whose box has under this share of the area of a still item's box (within
+    /// `lookback` items on either side) and lies inside it is *shrunk*: the trackers kept only
+    /// part of a resting object, often when a track with a partial mask joined the vote. It is
+    /// tested like a gap against that still item and replaced by what passes (0: never).
+    /// Parameter files without it get the default (the struct's `serde(default)`).
+    pub max_shrink: f32,
 }
 
 impl Default for HoldParams {
@@ -62,6 +69,7 @@ impl Default for HoldParams {
             min_unchanged: 0.5,
             lift_search: 30,
             lift_margin: 1.0,
+            max_shrink: 0.8,
         }
     }
 }
@@ -74,6 +82,7 @@ impl HoldParams {
                 ("stable_iou", self.stable_iou),
                 ("max_diff", self.max_diff),
                 ("min_unchanged", self.min_unchanged),
+                ("max_shrink", self.max_shrink),
             ],
         )?;
         ensure!(
@@ -95,17 +104,50 @@ pub struct HoldStats {
     pub candidates: usize,
     /// Of those, the ones that got an item.
     pub held: usize,
+    /// Shrunk items (see [`HoldParams::max_shrink`]) that had a still reference, and the ones
+    /// replaced by its unchanged pixels.
+    #[serde(default)]
+    pub shrunk: usize,
+    #[serde(default)]
+    pub restored: usize,
     /// Objects whose place before their first (held) items was found from the lift: each adds
     /// an item at frame 0, counted here and not in `held`.
     pub lift_footprints: usize,
     pub ms: f64,
 }
 
-/// One object-frame without an item, and the items (indices) that may stand in for it.
+/// One object-frame without an item (or with a shrunk one, `replace`), and the items (indices)
+/// that may stand in for it.
 struct Gap {
     frame: u32,
     label: u32,
     refs: Vec<usize>,
+    replace: Option<usize>,
+}
+
+/// How many of the frames next to `items[ids[k]]`, looking `dir` (−1: earlier frames, +1:
+/// later) along the object's items `ids` (in frame order), have an item whose box keeps IoU ≥
+/// `stable_iou` with it, without a break; at most `limit`.
+fn steady(
+    items: &[DatasetItem],
+    ids: &[usize],
+    k: usize,
+    dir: isize,
+    limit: usize,
+    p: &HoldParams,
+) -> usize {
+    let it = &items[ids[k]];
+    (1..=limit)
+        .take_while(|&d| {
+            let j = k as isize + dir * d as isize;
+            let Some(&o) = usize::try_from(j).ok().and_then(|j| ids.get(j)) else {
+                return false;
+            };
+            let o = &items[o];
+            o.frame as i64 == it.frame as i64 + dir as i64 * d as i64
+                && o.bbox.iou(&it.bbox) >= p.stable_iou
+        })
+        .count()
 }
 
 /// Whether `items[ids[k]]` is still, looking `dir` (−1: earlier frames, +1: later) along the
@@ -118,19 +160,7 @@ fn is_still(
     anchors: &BTreeSet<usize>,
     p: &HoldParams,
 ) -> bool {
-    if anchors.contains(&ids[k]) {
-        return true;
-    }
-    let it = &items[ids[k]];
-    (1..=p.still_frames).all(|d| {
-        let j = k as isize + dir * d as isize;
-        let Some(&o) = usize::try_from(j).ok().and_then(|j| ids.get(j)) else {
-            return false;
-        };
-        let o = &items[o];
-        o.frame as i64 == it.frame as i64 + dir as i64 * d as i64
-            && o.bbox.iou(&it.bbox) >= p.stable_iou
-    })
+    anchors.contains(&ids[k]) || steady(items, ids, k, dir, p.still_frames, p) == p.still_frames
 }
 
 /// The gaps of every object over frames `0..num_frames`, with their still references.
@@ -167,8 +197,63 @@ fn plan(
                 .map(|j| ids[j])
                 .collect();
             if !refs.is_empty() {
-                out.push(Gap { frame, label, refs });
+                out.push(Gap {
+                    frame,
+                    label,
+                    refs,
+                    replace: None,
+                });
             }
+        }
+        if p.max_shrink > 0.0 {
+            out.extend(shrunk(items, ids, anchors, p));
+        }
+    }
+    out
+}
+
+/// The shrunk items of one object's items `ids`, each with the nearest still item on either
+/// side whose box holds it and is larger by the factor.
+fn shrunk(
+    items: &[DatasetItem],
+    ids: &[usize],
+    anchors: &BTreeSet<usize>,
+    p: &HoldParams,
+) -> Vec<Gap> {
+    let still: Vec<bool> = (0..ids.len())
+        .map(|j| is_still(items, ids, j, -1, anchors, p) || is_still(items, ids, j, 1, anchors, p))
+        .collect();
+    // How long each box lasts: the frames around it, without a break, whose boxes keep IoU ≥
+    // `stable_iou` with it. A reference must last at least as long as the item it replaces:
+    // the trackers also merge a resting object with its neighbour for a while, and a long run
+    // of a smaller box is then the object and the short larger one the mistake.
+    let run: Vec<usize> = (0..ids.len())
+        .map(|k| {
+            1 + steady(items, ids, k, -1, ids.len(), p) + steady(items, ids, k, 1, ids.len(), p)
+        })
+        .collect();
+    let holds = |k: usize, j: usize| {
+        let (it, r) = (&items[ids[k]].bbox, &items[ids[j]].bbox);
+        still[j]
+            && run[j] >= run[k]
+            && it.area() < p.max_shrink * r.area()
+            && it.intersection(r) >= 0.9 * it.area()
+    };
+    let mut out = Vec::new();
+    for k in 0..ids.len() {
+        let before = (k.saturating_sub(p.lookback)..k)
+            .rev()
+            .find(|&j| holds(k, j));
+        let after = (k + 1..(k + 1 + p.lookback).min(ids.len())).find(|&j| holds(k, j));
+        let refs: Vec<usize> = before.into_iter().chain(after).map(|j| ids[j]).collect();
+        if !refs.is_empty() {
+            let it = &items[ids[k]];
+            out.push(Gap {
+                frame: it.frame,
+                label: it.label,
+                refs,
+                replace: Some(ids[k]),
+            });
         }
     }
     out
@@ -438,7 +523,8 @@ where
     }
     let gaps = plan(items, num_frames, &anchors, p);
     let mut st = HoldStats {
-        candidates: gaps.len(),
+        candidates: gaps.iter().filter(|g| g.replace.is_none()).count(),
+        shrunk: gaps.iter().filter(|g| g.replace.is_some()).count(),
         lift_footprints: anchors.len(),
         ..Default::default()
     };
@@ -457,11 +543,12 @@ where
         read_crops(&read, &cuts, (width, height))?
     };
     let mut masks: HashMap<usize, Mask> = HashMap::new();
-    let mut by_frame: HashMap<u32, Vec<BBox>> = HashMap::new();
-    for it in items.iter() {
-        by_frame.entry(it.frame).or_default().push(it.bbox);
+    let mut by_frame: HashMap<u32, Vec<(usize, BBox)>> = HashMap::new();
+    for (i, it) in items.iter().enumerate() {
+        by_frame.entry(it.frame).or_default().push((i, it.bbox));
     }
     let mut added = Vec::new();
+    let mut restored: Vec<(usize, DatasetItem)> = Vec::new();
     for g in &gaps {
         let mut best: Option<(f64, Mask, usize)> = None;
         for &r in &g.refs {
@@ -505,23 +592,44 @@ where
         };
         keep_main_pieces(&mut kept, cell, 0.5);
         let Some(bbox) = kept.bbox() else { continue };
-        if by_frame
-            .get(&g.frame)
-            .is_some_and(|bs| bs.iter().any(|b| b.iou(&bbox) as f64 > exclusive_iou))
-        {
+        if by_frame.get(&g.frame).is_some_and(|bs| {
+            bs.iter()
+                .any(|&(i, b)| Some(i) != g.replace && b.iou(&bbox) as f64 > exclusive_iou)
+        }) {
             continue;
         }
-        let it = &items[r];
-        added.push(DatasetItem {
-            frame: g.frame,
-            label: g.label,
-            bbox,
-            mask: kept.to_coco(),
-            support: it.support,
-            score: it.score * share as f32,
-        });
+        match g.replace {
+            None => {
+                let it = &items[r];
+                added.push(DatasetItem {
+                    frame: g.frame,
+                    label: g.label,
+                    bbox,
+                    mask: kept.to_coco(),
+                    support: it.support,
+                    score: it.score * share as f32,
+                });
+            }
+            // Only a gain: the unchanged part of the reference must reach past the item.
+            Some(i) if bbox.area() > items[i].bbox.area() => {
+                let it = &items[i];
+                restored.push((
+                    i,
+                    DatasetItem {
+                        bbox,
+                        mask: kept.to_coco(),
+                        ..it.clone()
+                    },
+                ));
+            }
+            Some(_) => {}
+        }
     }
     st.held = added.len();
+    st.restored = restored.len();
+    for (i, it) in restored {
+        items[i] = it;
+    }
     if let Some(stats) = stats {
         for a in added.iter().chain(anchors.iter().map(|&i| &items[i])) {
             if let Some(s) = stats.iter_mut().find(|s| s.label == a.label) {
@@ -586,6 +694,10 @@ mod tests {
     }
 
     fn run(items: &mut Vec<DatasetItem>, frames: &[RgbImage]) -> HoldStats {
+        run_with(items, frames, &HoldParams::default())
+    }
+
+    fn run_with(items: &mut Vec<DatasetItem>, frames: &[RgbImage], p: &HoldParams) -> HoldStats {
         let mut stats = vec![ObjectFrameStats {
             label: 0,
             items: items.len() as u32,
@@ -599,7 +711,7 @@ mod tests {
             0.02,
             0.7,
             |need| Ok(stream(frames, need)),
-            &HoldParams::default(),
+            p,
         )
         .unwrap();
         assert_eq!(stats[0].held as usize, st.held);
@@ -660,6 +772,55 @@ mod tests {
             .collect();
         let st = run(&mut moving, &frames);
         assert_eq!((st.candidates, st.held, moving.len()), (0, 0, 5));
+    }
+
+    #[test]
+    fn a_shrunk_item_of_a_still_object_is_restored_unless_its_pixels_changed() {
+        // Frames 0–4: whole items. 5–7: the object lies still but its items are its left
+        // quarter (box area 0.25 of the whole). In frame 7 a hand covers it (x ≥ 20).
+        let mut frames: Vec<RgbImage> = (0..7).map(|_| frame(true, None)).collect();
+        frames.push(frame(true, Some(20)));
+        let part = [OBJ[0], OBJ[1], OBJ[0] + 4.0, OBJ[3]];
+        let shrinking = || -> Vec<DatasetItem> {
+            (0..5)
+                .map(|f| item(f, OBJ))
+                .chain((5..8).map(|f| item(f, part)))
+                .collect()
+        };
+        let mut items = shrinking();
+        let st = run(&mut items, &frames);
+        assert_eq!((st.shrunk, st.restored, st.held), (3, 2, 0));
+        let boxes: Vec<BBox> = items
+            .iter()
+            .filter(|i| i.frame >= 5)
+            .map(|i| i.bbox)
+            .collect();
+        let whole = BBox::new(OBJ[0], OBJ[1], OBJ[2], OBJ[3]);
+        assert_eq!(
+            boxes,
+            vec![whole, whole, BBox::new(part[0], part[1], part[2], part[3])]
+        );
+        // Off: nothing changes.
+        let mut items = shrinking();
+        let before = items.clone();
+        let st = run_with(
+            &mut items,
+            &frames,
+            &HoldParams {
+                max_shrink: 0.0,
+                ..Default::default()
+            },
+        );
+        assert_eq!((st.shrunk, st.restored), (0, 0));
+        assert_eq!(items, before);
+    }
+
+    #[test]
+    fn a_partial_parameter_file_keeps_the_other_defaults() {
+        let p: HoldParams = serde_json::from_str(r#"{"lift_margin": 2.0}"#).unwrap();
+        assert_eq!(p.lift_margin, 2.0);
+        assert_eq!(p.max_shrink, HoldParams::default().max_shrink);
+        assert_eq!(p.max_shrink, 0.8);
     }
 
     #[test]
