@@ -235,19 +235,32 @@ pub fn run(a: DemoArgs) -> Result<()> {
                 .collect::<Vec<_>>()
                 .join(" / ")
         };
+        // Only the detectors that were trained (`--skip-supervised`, `--skip-sodc`).
+        let mut parts = Vec::new();
+        for (name, v, mean) in [
+            ("supervised", &r.supervised_map50, r.supervised_mean),
+            ("SODC", &r.sodc_map50, r.sodc_mean),
+        ] {
+            if !v.is_empty() {
+                parts.push(format!(
+                    "{name} mAP@.5 {} (mean {})",
+                    list(v),
+                    fmt_opt(mean)
+                ));
+            }
+        }
+        let ratio = r
+            .ratio_of_means
+            .map(|x| format!("; ratio of means {x:.3}"))
+            .unwrap_or_default();
         println!(
-            "training seeds {}: supervised mAP@.5 {} (mean {}), SODC {} (mean {}); ratio of \
-             means {}",
+            "training seeds {}: {}{ratio}",
             r.train_seeds
                 .iter()
                 .map(u64::to_string)
                 .collect::<Vec<_>>()
                 .join(" / "),
-            list(&r.supervised_map50),
-            fmt_opt(r.supervised_mean),
-            list(&r.sodc_map50),
-            fmt_opt(r.sodc_mean),
-            fmt_opt(r.ratio_of_means)
+            parts.join(", "),
         );
     }
     if let Some(s) = &summary.sodc {

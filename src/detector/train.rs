@@ -79,7 +79,11 @@ impl Default for TrainOptions {
             // and saving an average of the weights (EMA, decay 0.99 per step) was tried too and
             // scored lower at seeds 1/2 (0.756/0.731 → 0.749/0.712), so it was not kept; so did
             // the plain mean of the last 10 epochs' weights (SWA; demo seed 0, training seeds
-            // 0/1/2: 0.837/0.752/0.768 → 0.831/0.748/0.730).
+            // 0/1/2: 0.837/0.752/0.768 → 0.831/0.748/0.730). Regularising the head did not
+            // help either (stop 23, training seed = demo seed 0/1/2): dropout 0.5 after fc6 and
+            // fc7, as the original Fast R-CNN head had, gave 0.816/0.627/0.539 against
+            // 0.837/0.777/0.538, and dropping 20 % of the frozen feature channels per image
+            // gave 0.793 at seed 0.
             epochs: 20,
             batch_size: 10,
             lr: 3e-4,
