@@ -32,7 +32,7 @@ use crate::primitives::{BBox, Mask};
 pub struct RefineParams {
     pub enabled: bool,
     /// A rest is at least this many consecutive frames whose boxes keep IoU ≥ `stable_iou`
-    /// with the rest's first box. At least `every`, so each rest holds a grid frame.
+    /// with one box of them (see [`rests`]). At least `every`, so each rest holds a grid frame.
     pub min_rest: usize,
     pub stable_iou: f32,
     /// Refinement frames are the multiples of this (kept in memory while the video is read).
@@ -138,36 +138,68 @@ struct Rest {
 }
 
 /// The rests of each object's `(frame, box)` sequence (in frame order).
+///
+/// A rest is a run of consecutive frames whose boxes all keep IoU ≥ `stable_iou` with one box
+/// of the run, its anchor; the longest runs are taken first and the others cut to what they do
+/// not share with them. Anchoring on a run's first box instead split a rest whose tracked box
+/// drifted by a few pixels (a mask creeping over the object after a put-down) into pieces
+/// shorter than `min_rest`, and it was never refined (synthetic bimanual/0's object 3).
 fn rests(series: &[Vec<(u32, BBox)>], p: &RefineParams) -> Vec<Candidate> {
     let mut out = Vec::new();
     for (object, pts) in series.iter().enumerate() {
-        let mut i = 0;
-        while i < pts.len() {
-            let mut j = i + 1;
-            while j < pts.len()
-                && pts[j].0 == pts[j - 1].0 + 1
-                && pts[j].1.iou(&pts[i].1) >= p.stable_iou
-            {
-                j += 1;
-            }
-            if j - i >= p.min_rest {
-                let grid: Vec<u32> = pts[i..j]
-                    .iter()
-                    .map(|q| q.0)
-                    .filter(|f| f.is_multiple_of(p.every))
-                    .collect();
-                if !grid.is_empty() {
-                    out.push(Candidate {
-                        object,
-                        start: i,
-                        end: j,
-                        grid,
-                    });
+        let n = pts.len();
+        let joined = |a: usize, b: usize| pts[b].0 == pts[a].0 + 1;
+        // The run around each anchor k.
+        let mut runs: Vec<(usize, usize)> = (0..n)
+            .map(|k| {
+                let near = |j: usize| pts[j].1.iou(&pts[k].1) >= p.stable_iou;
+                let mut lo = k;
+                while lo > 0 && joined(lo - 1, lo) && near(lo - 1) {
+                    lo -= 1;
+                }
+                let mut hi = k + 1;
+                while hi < n && joined(hi - 1, hi) && near(hi) {
+                    hi += 1;
+                }
+                (lo, hi)
+            })
+            .filter(|(lo, hi)| hi - lo >= p.min_rest)
+            .collect();
+        runs.sort_by_key(|&(lo, hi)| (std::cmp::Reverse(hi - lo), lo));
+        let mut taken = vec![false; n];
+        for (lo, hi) in runs {
+            // The longest stretch of the run that no longer run took.
+            let (mut best, mut at) = ((0, 0), lo);
+            for j in lo..=hi {
+                if j == hi || taken[j] {
+                    if j - at > best.1 - best.0 {
+                        best = (at, j);
+                    }
+                    at = j + 1;
                 }
             }
-            i = j;
+            let (start, end) = best;
+            if end - start < p.min_rest {
+                continue;
+            }
+            let grid: Vec<u32> = pts[start..end]
+                .iter()
+                .map(|q| q.0)
+                .filter(|f| f.is_multiple_of(p.every))
+                .collect();
+            if grid.is_empty() {
+                continue;
+            }
+            taken[start..end].iter_mut().for_each(|t| *t = true);
+            out.push(Candidate {
+                object,
+                start,
+                end,
+                grid,
+            });
         }
     }
+    out.sort_by_key(|c| (c.object, c.start));
     out
 }
 
@@ -374,23 +406,14 @@ fn run_plan(
         .collect::<Result<_>>()?;
     for (k, mask) in results.into_iter().flatten() {
         let r = &rests[k];
-        let ids = &series[r.object][r.start..r.end];
-        let Some(reference) = ids
-            .iter()
-            .find(|&&i| items[i].frame == r.at)
-            .map(|&i| items[i].bbox)
-        else {
-            continue;
-        };
         let Some(bbox) = mask.bbox() else { continue };
         let rle = mask.to_coco();
         stats.accepted += 1;
-        for &i in ids {
-            if items[i].bbox.iou(&reference) >= p.stable_iou {
-                items[i].bbox = bbox;
-                items[i].mask = rle.clone();
-                stats.items_replaced += 1;
-            }
+        // Every box of the rest is within `stable_iou` of its anchor: the object has not moved.
+        for &i in &series[r.object][r.start..r.end] {
+            items[i].bbox = bbox;
+            items[i].mask = rle.clone();
+            stats.items_replaced += 1;
         }
     }
     stats.ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -491,6 +514,29 @@ mod tests {
                 .collect::<Vec<_>>(),
         )];
         assert!(rests(&short, &p).is_empty());
+    }
+
+    #[test]
+    fn a_rest_whose_box_drifts_is_one_rest_around_its_middle_box() {
+        let p = RefineParams::default();
+        // Frames 0..13: the box widens by 1 px a frame, 40 to 52 px. The first and last boxes
+        // have IoU 0.77, but every box is within 0.85 of the 46 px one (frame 6); anchored on
+        // the first box the run would end at 47 px (8 frames) and leave two short pieces.
+        let drift: Vec<(u32, [f32; 4])> = (0..13)
+            .map(|f| (f, [0.0, 0.0, 40.0 + f as f32, 10.0]))
+            .collect();
+        let r = rests(&[series(&drift)], &p);
+        assert_eq!(r.len(), 1);
+        assert_eq!(
+            (r[0].start, r[0].end, r[0].grid.clone()),
+            (0, 13, vec![0, 10])
+        );
+        // A move after the rest starts another run; the two do not share frames.
+        let mut two = drift.clone();
+        two.extend((13..25).map(|f| (f, [200.0, 0.0, 240.0, 10.0])));
+        let r = rests(&[series(&two)], &p);
+        let spans: Vec<(usize, usize)> = r.iter().map(|c| (c.start, c.end)).collect();
+        assert_eq!(spans, vec![(0, 13), (13, 25)]);
     }
 
     #[test]
