@@ -169,13 +169,12 @@ fn rests(series: &[Vec<(u32, BBox)>], p: &RefineParams) -> Vec<Candidate> {
         let mut taken = vec![false; n];
         for (lo, hi) in runs {
             // The longest stretch of the run that no longer run took.
-            let (mut best, mut at) = ((0, 0), lo);
-            for j in lo..=hi {
-                if j == hi || taken[j] {
-                    if j - at > best.1 - best.0 {
-                        best = (at, j);
-                    }
+            let (mut best, mut at) = ((lo, lo), lo);
+            for (j, &t) in taken.iter().enumerate().take(hi).skip(lo) {
+                if t {
                     at = j + 1;
+                } else if j + 1 - at > best.1 - best.0 {
+                    best = (at, j + 1);
                 }
             }
             let (start, end) = best;
