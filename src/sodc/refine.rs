@@ -149,7 +149,7 @@ struct Rest {
 /// of the run, its anchor; the longest runs are taken first and the others cut to what they do
 /// not share with them. Anchoring on a run's first box instead split a rest whose tracked box
 /// drifted by a few pixels (a mask creeping over the object after a put-down) into pieces
-/// shorter than `min_rest`, and it was never refined (synthetic bimanual/0's object 3).
+/// shorter than `min_rest`, and it was never refined.
 fn rests(series: &[Vec<(u32, BBox)>], p: &RefineParams) -> Vec<Candidate> {
     let mut out = Vec::new();
     for (object, pts) in series.iter().enumerate() {
