@@ -47,6 +47,14 @@ fn synth_small(dir: &Path, seed: &str) {
     );
 }
 
+/// `sodc cluster` of `tracks` on the frames `frames` into `out` (paths relative to the run's
+/// folder).
+fn cluster<'a>(tracks: &'a str, frames: &'a str, out: &'a str) -> [&'a str; 8] {
+    [
+        "sodc", "cluster", "--tracks", tracks, "--frames", frames, "--out", out,
+    ]
+}
+
 /// Steps 4b–4 read the frames by number, so frames other than the tracks' are refused up front
 /// (a folder sampled at another rate here), with both sides named, and nothing is written.
 #[test]
@@ -65,19 +73,7 @@ fn cluster_builds_a_dataset_and_refuses_frames_the_tracks_were_not_made_on() {
         ],
         d,
     );
-    let said = ok(
-        &[
-            "sodc",
-            "cluster",
-            "--tracks",
-            "t.json.gz",
-            "--frames",
-            "demo/video.mp4",
-            "--out",
-            "ds",
-        ],
-        d,
-    );
+    let said = ok(&cluster("t.json.gz", "demo/video.mp4", "ds"), d);
     assert!(
         said.contains("2 objects, 120 items over 60 frames"),
         "{said}"
@@ -96,19 +92,7 @@ fn cluster_builds_a_dataset_and_refuses_frames_the_tracks_were_not_made_on() {
         ],
         d,
     );
-    let out = showtell(
-        &[
-            "sodc",
-            "cluster",
-            "--tracks",
-            "t.json.gz",
-            "--frames",
-            "half",
-            "--out",
-            "ds2",
-        ],
-        d,
-    );
+    let out = showtell(&cluster("t.json.gz", "half", "ds2"), d);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -154,19 +138,7 @@ fn a_dataset_clustered_from_tracked_seeds_names_the_trackers_backbone() {
         ],
         d,
     );
-    ok(
-        &[
-            "sodc",
-            "cluster",
-            "--tracks",
-            "t.json.gz",
-            "--frames",
-            "demo/video.mp4",
-            "--out",
-            "ds",
-        ],
-        d,
-    );
+    ok(&cluster("t.json.gz", "demo/video.mp4", "ds"), d);
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.join("ds/manifest.json")).unwrap()).unwrap();
     let models = manifest["models"].as_array().expect("manifest models");
