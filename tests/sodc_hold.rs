@@ -4,15 +4,19 @@
 
 use showtell::primitives::Mask;
 use showtell::sodc::assemble::DatasetItem;
-use showtell::sodc::hold::{HoldParams, hold_from_frames};
+use showtell::sodc::hold::{GraspEnd, Grasps, HoldParams, HoldStats, hold_from_frames};
 use showtell::synth::gt::HeldBy;
 use showtell::synth::{DemoConfig, GroundTruth, Preset};
 use showtell::video::SourceOptions;
 
 fn demo(seed: u64, dir: &std::path::Path) -> GroundTruth {
+    demo_of(Preset::Sort, seed, dir)
+}
+
+fn demo_of(preset: Preset, seed: u64, dir: &std::path::Path) -> GroundTruth {
     let cfg = DemoConfig {
         seed,
-        preset: Preset::Sort,
+        preset,
         ..DemoConfig::default()
     };
     showtell::synth::write_demo(&cfg, dir, None).unwrap()
@@ -36,9 +40,19 @@ fn items(gt: &GroundTruth, id: u32, frames: std::ops::RangeInclusive<usize>) -> 
 }
 
 fn hold(gt: &GroundTruth, dir: &std::path::Path, items: &mut Vec<DatasetItem>) -> usize {
+    hold_with(gt, dir, items, &Grasps::default()).held
+}
+
+fn hold_with(
+    gt: &GroundTruth,
+    dir: &std::path::Path,
+    items: &mut Vec<DatasetItem>,
+    grasps: &Grasps,
+) -> HoldStats {
     let video = dir.join(&gt.video.path);
     hold_from_frames(
         items,
+        grasps,
         None,
         gt.frame_count as u32,
         (gt.width, gt.height),
@@ -55,7 +69,6 @@ fn hold(gt: &GroundTruth, dir: &std::path::Path, items: &mut Vec<DatasetItem>) -
         &HoldParams::default(),
     )
     .unwrap()
-    .held
 }
 
 /// Per frame of `range`: (visible fraction, held by a hand, IoU of the item's box with the
@@ -136,9 +149,88 @@ fn the_place_an_object_was_lifted_from_gives_the_frames_before_its_grasp() {
     let truth = Mask::from_coco(&gt.frames[0].objects[2].mask).unwrap();
     let iou = m.iou(&truth).unwrap();
     assert!(iou >= 0.6, "mask IoU {iou}");
-    // Nothing is added in the hand's frames.
+    // Nothing is added in the hand's frames, nor after them: with no grasp seeds, the place it
+    // was put down is not searched (the last item, the hand letting go, shows only part of it).
     assert_eq!(
         it.iter().filter(|i| i.frame as usize >= first).count(),
         moved.len()
     );
+}
+
+/// A grasp seed on object `id` at frame `f`: its exact ground-truth box and visible mask.
+fn seed_at(gt: &GroundTruth, id: u32, f: usize) -> GraspEnd {
+    let o = &gt.frames[f].objects[id as usize];
+    GraspEnd {
+        label: 0,
+        frame: f as u32,
+        bbox: o.bbox.unwrap(),
+        mask: o.mask.clone(),
+    }
+}
+
+/// Of the frames of `out` where the object lies in full view and no hand holds it: how many,
+/// and how many have an item with box IoU ≥ `min_iou` with the ground truth.
+fn in_view_and_found(out: &[(usize, f32, bool, Option<f32>)], min_iou: f32) -> (usize, usize) {
+    let in_view: Vec<_> = out.iter().filter(|o| o.1 >= 0.95 && !o.2).collect();
+    let good = in_view
+        .iter()
+        .filter(|o| o.3.is_some_and(|v| v >= min_iou))
+        .count();
+    (in_view.len(), good)
+}
+
+#[test]
+fn the_last_seed_of_a_grasp_gives_the_place_an_object_was_put_down() {
+    // Sort seed 1: the left hand carries object 2 to (540, 108) and lets go at frame 104; it
+    // lies there to the end. Its items are the carried frames up to 101, 110 px short of the
+    // place (trackers lose it at the put-down); the hand's last seed, at frame 103, is on it.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("demo");
+    let gt = demo(1, &dir);
+    let carried = items(&gt, 2, 86..=101);
+    let n = gt.frame_count;
+    let mut it = carried.clone();
+    let st = hold_with(&gt, &dir, &mut it, &Grasps::default());
+    assert_eq!(st.put_down_footprints, 0);
+    assert!(it.iter().all(|i| i.frame <= 101), "{} items", it.len());
+    let grasps = Grasps {
+        starts: Vec::new(),
+        ends: vec![seed_at(&gt, 2, 103)],
+    };
+    let mut it = carried.clone();
+    let st = hold_with(&gt, &dir, &mut it, &grasps);
+    let out = outcome(&gt, 2, &it, 104..n);
+    assert_eq!(st.put_down_footprints, 1);
+    let (in_view, good) = in_view_and_found(&out, 0.8);
+    eprintln!("{st:?}: {good} of {in_view} frames in view found");
+    assert!(in_view >= 35, "{in_view} {good} {out:?}");
+    assert!(good * 10 >= in_view * 9, "{good} of {in_view}: {out:?}");
+}
+
+#[test]
+fn the_first_seed_of_a_grasp_gives_the_place_an_object_was_lifted_from() {
+    // Bimanual seed 1: object 2 rests at (370, 384) until the left hand lifts it at frame 89.
+    // Its items start at frame 98, 200 px away (the in-hand views before it joined no group);
+    // the hand's first seed, at frame 89, is on the place.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("demo");
+    let gt = demo_of(Preset::Bimanual, 1, &dir);
+    let grasp = gt.grasps.iter().find(|g| g.object == 2).unwrap();
+    let carried = items(&gt, 2, 98..=grasp.last_frame);
+    let mut it = carried.clone();
+    let st = hold_with(&gt, &dir, &mut it, &Grasps::default());
+    assert_eq!(st.lift_footprints, 0);
+    assert_eq!(it.len(), carried.len());
+    let grasps = Grasps {
+        starts: vec![seed_at(&gt, 2, grasp.first_frame)],
+        ends: Vec::new(),
+    };
+    let mut it = carried.clone();
+    let st = hold_with(&gt, &dir, &mut it, &grasps);
+    let out = outcome(&gt, 2, &it, 0..grasp.first_frame);
+    assert_eq!(st.lift_footprints, 1);
+    let (in_view, good) = in_view_and_found(&out, 0.8);
+    eprintln!("{st:?}: {good} of {in_view} frames in view found");
+    assert!(in_view >= 40, "{in_view} {good} {out:?}");
+    assert!(good * 10 >= in_view * 9, "{good} of {in_view}: {out:?}");
 }

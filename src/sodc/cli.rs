@@ -283,6 +283,7 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
     }
     let held = super::hold::hold_from_frames(
         &mut asm.items,
+        &super::hold::grasps_of(&set, &c, ap.hold.grasp_gap)?,
         Some(&mut asm.stats),
         set.video.num_frames,
         (set.video.width, set.video.height),
@@ -293,12 +294,13 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
     )?;
     if held.candidates + held.shrunk > 0 {
         println!(
-            "kept in place: {} of {} object-frames without an item, {} of {} shrunk items restored, {} lift footprints ({:.1} s)",
+            "kept in place: {} of {} object-frames without an item, {} of {} shrunk items restored, {} lift and {} put-down footprints ({:.1} s)",
             held.held,
             held.candidates,
             held.restored,
             held.shrunk,
             held.lift_footprints,
+            held.put_down_footprints,
             held.ms / 1e3
         );
     }

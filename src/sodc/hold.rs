@@ -10,17 +10,26 @@
 //! the table behind, a hand over it changes its pixels, and a moving camera changes everything,
 //! so in all three cases nothing is added. The same test restores an item that shrank to a part
 //! of the object while it lay still ([`HoldParams::max_shrink`]).
+//!
+//! Where the trackers never had the object at rest (they lost it at the lift or picked it up only
+//! after the put-down), the place comes from the pixels: the footprint the object left when it
+//! was taken, around its first item or the first seed of the hand's grasp, or that grasp's last
+//! seed, checked against the place before the object arrived ([`HoldParams::lift_search`]).
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::time::Instant;
 
 use anyhow::{Context, Result, ensure};
 use image::{GrayImage, Luma, RgbImage};
+use imageproc::distance_transform::Norm;
+use imageproc::morphology::open;
 use imageproc::region_labelling::{Connectivity, connected_components};
 use serde::{Deserialize, Serialize};
 
 use super::assemble::{DatasetItem, ObjectFrameStats, keep_main_pieces, series_of};
-use crate::primitives::{BBox, Mask};
+use super::cluster::Clustering;
+use super::track::{TrackPoint, TrackSet};
+use crate::primitives::{BBox, CocoRle, Mask, Side};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -42,9 +51,16 @@ pub struct HoldParams {
     /// going backwards) has no still item before them. The place it was taken from is where
     /// frame 0 differs from a still frame after it left: within the first item's box grown by
     /// `lift_margin` of its longer side on each side, searched up to `lift_search` frames after
-    /// that item. That footprint becomes a still reference at frame 0 (0: no search).
+    /// that item; failing that, the same around the first seed box of the hand's grasp that
+    /// took it ([`grasps_of`]). That footprint becomes a still reference at frame 0 (0: no
+    /// search). An object whose last items are still in the hand gets the grasp's last seed, on
+    /// the place it was put down, as a still reference, when enough of it differs between the
+    /// last frame and a still frame before the object arrived (see [`MIN_SEED_CHANGE`]).
     pub lift_search: u32,
     pub lift_margin: f32,
+    /// Seed frames of one hand at most this far apart are one grasp (see [`grasps_of`]; 0: the
+    /// grasps' seeds are not searched).
+    pub grasp_gap: u32,
     /// An item whose box has under this share of the area of a still item's box (within
     /// `lookback` items on either side) and lies inside it is *shrunk*: the trackers kept only
     /// part of a resting object, often when a track with a partial mask joined the vote. It is
@@ -69,6 +85,7 @@ impl Default for HoldParams {
             min_unchanged: 0.5,
             lift_search: 30,
             lift_margin: 1.0,
+            grasp_gap: 10,
             max_shrink: 0.8,
         }
     }
@@ -113,6 +130,9 @@ pub struct HoldStats {
     /// Objects whose place before their first (held) items was found from the lift: each adds
     /// an item at frame 0, counted here and not in `held`.
     pub lift_footprints: usize,
+    /// The same after their last items, from the put-down: each adds an item at the last frame.
+    #[serde(default)]
+    pub put_down_footprints: usize,
     pub ms: f64,
 }
 
@@ -356,11 +376,133 @@ fn keep_pieces_touching(m: &mut Mask, (x0, y0, x1, y1): PixelBox, cell: u32, b: 
     }
 }
 
+/// Where one hand's grasp of an object began or ended: the first or last seed of a run of that
+/// hand's seed frames. Noise seeds count: a hand's first seeds at a lift are often too unlike
+/// the object's later views to join its group, but they still lie on the place it was taken
+/// from (and its last ones on the place it was put down).
+#[derive(Clone, Debug, PartialEq)]
+pub struct GraspEnd {
+    pub label: u32,
+    pub frame: u32,
+    pub bbox: BBox,
+    pub mask: CocoRle,
+}
+
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Grasps {
+    pub starts: Vec<GraspEnd>,
+    pub ends: Vec<GraspEnd>,
+}
+
+/// The grasps of `set`'s seeds: per hand, runs of seed frames at most `max_gap` apart. A run's
+/// start belongs to the object of its first seed that joined an object, its end to the object
+/// of its last (a hand that puts one object down and takes the next within `max_gap` frames
+/// makes one run). Seeds without a hand side form their own runs.
+pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32) -> Result<Grasps> {
+    let (w, h) = (set.video.width, set.video.height);
+    let mut out = Grasps::default();
+    if max_gap == 0 {
+        return Ok(out);
+    }
+    let mut object_of_unit = vec![None; c.units.len()];
+    for o in &c.objects {
+        for &u in &o.units {
+            if let Some(x) = object_of_unit.get_mut(u as usize) {
+                *x = Some(o.id);
+            }
+        }
+    }
+    let mut object_of_track = vec![None; set.tracks.len()];
+    for (u, unit) in c.units.iter().enumerate() {
+        for &t in &unit.tracks {
+            if let Some(x) = object_of_track.get_mut(t as usize) {
+                *x = object_of_unit[u];
+            }
+        }
+    }
+    // Per seed: (hand, frame, point, object), from whichever of its tracks has its seed frame.
+    type Seed<'a> = (Option<Side>, u32, &'a TrackPoint, Option<u32>);
+    let mut seeds: BTreeMap<u32, Seed> = BTreeMap::new();
+    for (t, tr) in set.tracks.iter().enumerate() {
+        let Some(pt) = tr.point_at(tr.seed.frame) else {
+            continue;
+        };
+        let e = seeds
+            .entry(tr.seed.index)
+            .or_insert((tr.seed.hand, tr.seed.frame, pt, None));
+        e.3 = e.3.or(object_of_track[t]);
+    }
+    let end = |label: u32, (frame, pt): (u32, &TrackPoint)| -> Result<GraspEnd> {
+        let mask = pt
+            .decode_mask(w, h)
+            .with_context(|| format!("seed mask at frame {frame}"))?;
+        Ok(GraspEnd {
+            label,
+            frame,
+            bbox: pt.bbox,
+            mask: mask.to_coco(),
+        })
+    };
+    for hand in [Some(Side::Left), Some(Side::Right), None] {
+        let mut run: Vec<(u32, &TrackPoint, Option<u32>)> = seeds
+            .values()
+            .filter(|s| s.0 == hand)
+            .map(|s| (s.1, s.2, s.3))
+            .collect();
+        run.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.bbox.x0.total_cmp(&b.1.bbox.x0)));
+        let mut start = 0;
+        for k in 1..=run.len() {
+            if k < run.len() && run[k].0 <= run[k - 1].0 + max_gap {
+                continue;
+            }
+            let r = &run[start..k];
+            start = k;
+            if let Some(label) = r.iter().find_map(|s| s.2) {
+                out.starts.push(end(label, (r[0].0, r[0].1))?);
+            }
+            if let Some(label) = r.iter().rev().find_map(|s| s.2) {
+                out.ends
+                    .push(end(label, (r[r.len() - 1].0, r[r.len() - 1].1))?);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Radius of the opening that clears a footprint of camera-shake outlines (see [`footprints`]).
+const OPEN_RADIUS: u8 = 2;
+
+/// One place to look for an object's footprint: where it lay at frame `at` (0, before its first
+/// items; the last frame, after its last), shown by the frames `empty` (place empty, searched in
+/// order) within `region` around `anchor`.
+struct Place<'a> {
+    /// The object's first (last) item: its label, and the area the footprint must reach half of.
+    item: usize,
+    anchor: BBox,
+    region: PixelBox,
+    at: u32,
+    empty: Vec<u32>,
+    /// The frame, two after (before) each frame of `empty`, whose region must match it.
+    step: i64,
+    /// When the place is found from the grasp's first (last) seed, the seed itself, on the
+    /// place, is the anchor once enough of its mask differs from the empty place; otherwise
+    /// the anchor is the footprint, at `at`.
+    seed: Option<&'a GraspEnd>,
+}
+
+/// Share of a seed's mask (see [`Place::seed`]) that must differ between the place at `at` and the
+/// empty place for it to anchor the frames before (after) it. Not more: parts of an object the colour
+/// of what it lies on (a black piece on a black tray) do not differ.
+const MIN_SEED_CHANGE: f64 = 0.1;
+
 /// For each object whose first item is not still (already in the hand), the place it was taken
-/// from, as an item at frame 0 (see [`HoldParams::lift_search`]).
+/// from; and for each whose last item is not still (still in the hand), the grasp's last seed
+/// on the place it was put down (see [`HoldParams::lift_search`]). Each is an item that becomes
+/// a still reference. Returns the items and how many of them are lifts.
 #[allow(clippy::too_many_arguments)]
-fn lift_footprints<I>(
+fn footprints<I>(
     items: &[DatasetItem],
+    grasps: &Grasps,
     num_frames: u32,
     (width, height): (u32, u32),
     cell: u32,
@@ -368,115 +510,255 @@ fn lift_footprints<I>(
     exclusive_iou: f64,
     read: &impl Fn(&BTreeSet<u32>) -> Result<I>,
     p: &HoldParams,
-) -> Result<Vec<DatasetItem>>
+) -> Result<(Vec<DatasetItem>, usize)>
 where
     I: Iterator<Item = Result<(u32, RgbImage)>>,
 {
-    if p.lift_search == 0 || num_frames < 3 {
-        return Ok(Vec::new());
+    if p.lift_search == 0 || num_frames < 5 {
+        return Ok((Vec::new(), 0));
     }
-    // Per object: its first item, the region, and the frames to look for a still, emptied place.
-    let mut cands: Vec<(usize, PixelBox, Vec<u32>)> = Vec::new();
+    let end = num_frames - 1;
+    let region_of = |b: &BBox| {
+        b.expand(p.lift_margin * b.width().max(b.height()))
+            .clamp(width as f32, height as f32)
+    };
+    // Per object and kind (lift, put-down), the places to try in order; the first that gives
+    // an anchor is kept.
+    let mut places: Vec<(bool, Vec<Place>)> = Vec::new();
     let none = BTreeSet::new();
     for ids in &series_of(items) {
-        let first = &items[ids[0]];
-        if first.frame == 0 || is_still(items, ids, 0, 1, &none, p) {
-            continue;
+        let (first, last) = (&items[ids[0]], &items[ids[ids.len() - 1]]);
+        let has_item_at = |f: u32| ids.iter().any(|&i| items[i].frame == f);
+        let mut lifts = Vec::new();
+        if first.frame > 0 && !is_still(items, ids, 0, 1, &none, p) {
+            // The first item, and the start of the earliest grasp that could have led to it.
+            let grasp = grasps
+                .starts
+                .iter()
+                .filter(|g| g.label == first.label && g.frame < first.frame + p.lift_search)
+                .filter(|g| !has_item_at(g.frame))
+                .min_by_key(|g| g.frame);
+            for (b, a, seed) in std::iter::once((first.bbox, first.frame, None))
+                .chain(grasp.map(|g| (g.bbox, g.frame, Some(g))))
+            {
+                let region = region_of(&b);
+                let stop = (a + p.lift_search).min(end - 2);
+                // The place is empty once the object's items have left the region.
+                let Some(moved) = ids
+                    .iter()
+                    .map(|&i| &items[i])
+                    .find(|it| it.frame > a && it.bbox.intersection(&region) <= 0.0)
+                    .map(|it| it.frame)
+                    .filter(|&f| f <= stop)
+                else {
+                    continue;
+                };
+                lifts.push(Place {
+                    item: ids[0],
+                    anchor: b,
+                    region: pixel_box(&region, width, height),
+                    at: 0,
+                    empty: (moved..=stop).collect(),
+                    step: 2,
+                    seed,
+                });
+            }
         }
-        let b = &first.bbox;
-        let region = b
-            .expand(p.lift_margin * b.width().max(b.height()))
-            .clamp(width as f32, height as f32);
-        let last = (first.frame + p.lift_search).min(num_frames - 3);
-        let Some(moved) = ids
-            .iter()
-            .map(|&i| &items[i])
-            .find(|it| it.frame > first.frame && it.bbox.intersection(&region) <= 0.0)
-            .map(|it| it.frame)
-            .filter(|&f| f <= last)
-        else {
-            continue;
-        };
-        cands.push((
-            ids[0],
-            pixel_box(&region, width, height),
-            (moved..=last).collect(),
-        ));
-    }
-    if cands.is_empty() {
-        return Ok(Vec::new());
+        places.push((true, lifts));
+        let k = ids.len() - 1;
+        let mut downs = Vec::new();
+        if last.frame < end && !is_still(items, ids, k, -1, &none, p) {
+            let grasp = grasps
+                .ends
+                .iter()
+                .filter(|g| g.label == last.label && g.frame + p.lift_search > last.frame)
+                .filter(|g| !has_item_at(g.frame))
+                .max_by_key(|g| g.frame);
+            // Not the last item: often the hand still covers most of the object when its trackers
+            // let go, and the part left in view would stand for the whole (partial/1, object 2).
+            if let Some(g) = grasp {
+                let (b, a) = (g.bbox, g.frame);
+                let region = region_of(&b);
+                let start = a.saturating_sub(p.lift_search).max(2);
+                // The place was empty before the object's items entered the region.
+                let Some(entered) = ids
+                    .iter()
+                    .rev()
+                    .map(|&i| &items[i])
+                    .find(|it| it.frame < a && it.bbox.intersection(&region) <= 0.0)
+                    .map(|it| it.frame)
+                    .filter(|&f| f >= start)
+                else {
+                    continue;
+                };
+                downs.push(Place {
+                    item: ids[k],
+                    anchor: b,
+                    region: pixel_box(&region, width, height),
+                    at: end,
+                    empty: (start..=entered).rev().collect(),
+                    step: -2,
+                    seed: Some(g),
+                });
+            }
+        }
+        places.push((false, downs));
     }
     let mut cuts: BTreeMap<u32, BTreeMap<usize, PixelBox>> = BTreeMap::new();
-    for (k, (_, r, frames)) in cands.iter().enumerate() {
-        cuts.entry(0).or_default().insert(k, *r);
-        for &f in frames {
-            cuts.entry(f).or_default().insert(k, *r);
-            cuts.entry(f + 2).or_default().insert(k, *r);
+    for (k, pl) in places.iter().flat_map(|g| &g.1).enumerate() {
+        cuts.entry(pl.at).or_default().insert(k, pl.region);
+        for &f in &pl.empty {
+            cuts.entry(f).or_default().insert(k, pl.region);
+            cuts.entry((f as i64 + pl.step) as u32)
+                .or_default()
+                .insert(k, pl.region);
         }
+    }
+    if cuts.is_empty() {
+        return Ok((Vec::new(), 0));
     }
     let crops = read_crops(read, &cuts, (width, height))?;
     let mut out: Vec<DatasetItem> = Vec::new();
-    for (k, (first, (x0, y0, x1, y1), frames)) in cands.iter().enumerate() {
-        let crop = |f: u32| crops.get(&(f, k)).map(Vec::as_slice);
-        let n = ((x1 - x0) * (y1 - y0)) as usize;
-        let n_changed = |a: &[u8], b: &[u8]| {
-            a.chunks_exact(3)
-                .zip(b.chunks_exact(3))
-                .filter(|(u, v)| changed(u, v, limit))
-                .count()
-        };
-        let it = &items[*first];
-        let first_area = Mask::from_coco(&it.mask)
-            .with_context(|| format!("item of object {} frame {}", it.label, it.frame))?
-            .area();
-        let bw = (x1 - x0) as usize;
-        // The footprint against each frame after the lift whose region stays put over the next
-        // two (no hand passing through), until one lies wholly inside the region: a hand or
-        // arm at its edge still counts as a change there, and a later frame is clear of it.
-        let footprint = |f: u32| -> Option<(Mask, BBox)> {
-            let (a, z, z2) = (crop(0)?, crop(f)?, crop(f + 2)?);
-            if n_changed(z, z2) * 50 > n {
-                return None;
+    let mut lifts = 0;
+    let mut key = 0;
+    for (lift, group) in &places {
+        let mut found = None;
+        for pl in group {
+            let k = key;
+            key += 1;
+            if found.is_some() {
+                continue;
             }
-            let mut m = Mask::new(width, height);
-            for (i, (u, v)) in a.chunks_exact(3).zip(z.chunks_exact(3)).enumerate() {
-                if changed(u, v, limit) {
-                    m.set(x0 + (i % bw) as u32, y0 + (i / bw) as u32, true);
+            found = anchor_of(pl, k, items, &crops, (width, height), cell, limit)?.filter(|a| {
+                !items
+                    .iter()
+                    .chain(&out)
+                    .any(|o| o.frame == a.frame && o.bbox.iou(&a.bbox) as f64 > exclusive_iou)
+            });
+        }
+        if let Some(f) = found {
+            lifts += usize::from(*lift);
+            out.push(f);
+        }
+    }
+    Ok((out, lifts))
+}
+
+/// The anchor item `pl` gives (see [`footprints`]), from the crops of its region keyed
+/// (frame, `k`), or none.
+#[allow(clippy::too_many_arguments)]
+fn anchor_of(
+    pl: &Place,
+    k: usize,
+    items: &[DatasetItem],
+    crops: &HashMap<(u32, usize), Vec<u8>>,
+    (width, height): (u32, u32),
+    cell: u32,
+    limit: u32,
+) -> Result<Option<DatasetItem>> {
+    let (x0, y0, x1, y1) = pl.region;
+    let crop = |f: u32| crops.get(&(f, k)).map(Vec::as_slice);
+    let n = ((x1 - x0) * (y1 - y0)) as usize;
+    let n_changed = |a: &[u8], b: &[u8]| {
+        a.chunks_exact(3)
+            .zip(b.chunks_exact(3))
+            .filter(|(u, v)| changed(u, v, limit))
+            .count()
+    };
+    let it = &items[pl.item];
+    let item_area = Mask::from_coco(&it.mask)
+        .with_context(|| format!("item of object {} frame {}", it.label, it.frame))?
+        .area();
+    let seed = match pl.seed {
+        Some(g) => Some(
+            Mask::from_coco(&g.mask)
+                .with_context(|| format!("seed of object {} frame {}", g.label, g.frame))?,
+        ),
+        None => None,
+    };
+    let bw = (x1 - x0) as usize;
+    // The place against each frame with it empty whose region stays put over two more frames
+    // (no hand passing through), until one lies wholly inside the region: a hand or arm at its
+    // edge still counts as a change there, and another frame is clear of it.
+    let footprint = |f: u32| -> Option<DatasetItem> {
+        let (a, z, z2) = (crop(pl.at)?, crop(f)?, crop((f as i64 + pl.step) as u32)?);
+        if n_changed(z, z2) * 50 > n {
+            tracing::debug!(label = it.label, at = pl.at, f, "region not steady");
+            return None;
+        }
+        let mut g = GrayImage::new(x1 - x0, y1 - y0);
+        for (i, (u, v)) in a.chunks_exact(3).zip(z.chunks_exact(3)).enumerate() {
+            if changed(u, v, limit) {
+                g.put_pixel((i % bw) as u32, (i / bw) as u32, Luma([255]));
+            }
+        }
+        // A camera that shakes by a pixel or two between the two frames outlines every edge
+        // in the region with thin lines of change, which join the place to the edges around
+        // it (a tray's rim) and carry it to the region's border; an opening removes lines
+        // under 2·OPEN_RADIUS + 1 px wide.
+        let g = open(&g, Norm::LInf, OPEN_RADIUS);
+        if let (Some(gr), Some(sm)) = (pl.seed, &seed) {
+            let (mut total, mut moved) = (0u64, 0u64);
+            for (x, y, v) in g.enumerate_pixels() {
+                if sm.get(x0 + x, y0 + y) {
+                    total += 1;
+                    moved += u64::from(v.0[0] > 0);
                 }
             }
-            // Other changes in the region (a neighbour the hand moved, the arm) are pieces of
-            // their own; the place is the piece under the first item.
-            keep_pieces_touching(&mut m, (*x0, *y0, *x1, *y1), cell, &it.bbox);
-            let bbox = m.bbox()?;
-            // Cut by the region's edge inside the frame: the region missed part of the place.
-            let cut = (bbox.x0 <= *x0 as f32 && *x0 > 0)
-                || (bbox.y0 <= *y0 as f32 && *y0 > 0)
-                || (bbox.x1 >= *x1 as f32 && *x1 < width)
-                || (bbox.y1 >= *y1 as f32 && *y1 < height);
-            let ok = !cut && bbox.intersection(&it.bbox) > 0.0 && 2 * m.area() >= first_area;
-
-            ok.then_some((m, bbox))
-        };
-        let Some((m, bbox)) = frames.iter().find_map(|&f| footprint(f)) else {
-            continue;
-        };
-        let clash = items
-            .iter()
-            .chain(&out)
-            .any(|o| o.frame == 0 && o.bbox.iou(&bbox) as f64 > exclusive_iou);
-        if clash {
-            continue;
+            let share = moved as f64 / total.max(1) as f64;
+            tracing::debug!(
+                label = it.label,
+                at = pl.at,
+                f,
+                seed = gr.frame,
+                share,
+                "seed"
+            );
+            return (total > 0 && share >= MIN_SEED_CHANGE).then(|| DatasetItem {
+                frame: gr.frame,
+                label: it.label,
+                bbox: gr.bbox,
+                mask: gr.mask.clone(),
+                support: it.support,
+                score: it.score,
+            });
         }
-        out.push(DatasetItem {
-            frame: 0,
+        let mut m = Mask::new(width, height);
+        for (x, y, v) in g.enumerate_pixels() {
+            if v.0[0] > 0 {
+                m.set(x0 + x, y0 + y, true);
+            }
+        }
+        // Other changes in the region (a neighbour the hand moved, the arm) are pieces of their
+        // own; the place is the piece under the anchor.
+        keep_pieces_touching(&mut m, pl.region, cell, &pl.anchor);
+        let bbox = m.bbox()?;
+        // Cut by the region's edge inside the frame: the region missed part of the place.
+        let cut = (bbox.x0 <= x0 as f32 && x0 > 0)
+            || (bbox.y0 <= y0 as f32 && y0 > 0)
+            || (bbox.x1 >= x1 as f32 && x1 < width)
+            || (bbox.y1 >= y1 as f32 && y1 < height);
+        let ok = !cut && bbox.intersection(&pl.anchor) > 0.0 && 2 * m.area() >= item_area;
+        tracing::debug!(
+            label = it.label,
+            at = pl.at,
+            f,
+            cut,
+            area = m.area(),
+            item_area,
+            ?bbox,
+            "footprint"
+        );
+        ok.then(|| DatasetItem {
+            frame: pl.at,
             label: it.label,
             bbox,
             mask: m.to_coco(),
             support: it.support,
             score: it.score,
-        });
-    }
-    Ok(out)
+        })
+    };
+    Ok(pl.empty.iter().find_map(|&f| footprint(f)))
 }
 
 /// Step 4c over `items` (frames `0..num_frames`, `width × height`): adds an item for every
@@ -484,10 +766,12 @@ where
 /// frame numbers needed and yields at least those frames, in increasing order; only the pixels
 /// inside reference boxes are kept. `stats`, when given, gets each object's `held` count.
 /// `exclusive_iou` is step 4's: an item overlapping another object's item in its frame more
-/// than that is not added.
+/// than that is not added. `grasps` ([`grasps_of`]) add the places a hand's grasp began and
+/// ended to those searched for footprints.
 #[allow(clippy::too_many_arguments)]
 pub fn hold_from_frames<I>(
     items: &mut Vec<DatasetItem>,
+    grasps: &Grasps,
     stats: Option<&mut [ObjectFrameStats]>,
     num_frames: u32,
     (width, height): (u32, u32),
@@ -506,8 +790,9 @@ where
     }
     let cell = ((piece_gap * width.max(height) as f64).round() as u32).max(1);
     let limit = (p.max_diff * 255.0 * 3.0).round() as u32;
-    let lifted = lift_footprints(
+    let (placed, lifts) = footprints(
         items,
+        grasps,
         num_frames,
         (width, height),
         cell,
@@ -517,7 +802,7 @@ where
         p,
     )?;
     let mut anchors = BTreeSet::new();
-    for it in lifted {
+    for it in placed {
         anchors.insert(items.len());
         items.push(it);
     }
@@ -525,7 +810,8 @@ where
     let mut st = HoldStats {
         candidates: gaps.iter().filter(|g| g.replace.is_none()).count(),
         shrunk: gaps.iter().filter(|g| g.replace.is_some()).count(),
-        lift_footprints: anchors.len(),
+        lift_footprints: lifts,
+        put_down_footprints: anchors.len() - lifts,
         ..Default::default()
     };
     // Which reference boxes to cut from which frame.
@@ -705,6 +991,7 @@ mod tests {
         }];
         let st = hold_from_frames(
             items,
+            &Grasps::default(),
             Some(&mut stats),
             frames.len() as u32,
             (W, H),
@@ -876,6 +1163,7 @@ mod tests {
             let mut items = first.clone();
             let st = hold_from_frames(
                 &mut items,
+                &Grasps::default(),
                 None,
                 14,
                 (w, h),
@@ -904,5 +1192,176 @@ mod tests {
             ..Default::default()
         });
         assert_eq!((st.lift_footprints, items.len()), (0, first.len()));
+    }
+
+    #[test]
+    fn a_grasp_is_a_run_of_one_hands_seed_frames_named_after_its_kept_seeds() {
+        use crate::sodc::cluster::{ClusterParams, ObjectGroup, Unit};
+        use crate::sodc::track::{Direction, SeedRef, Track, VideoRef};
+        // (hand, seed frame, object of its unit; None: a noise unit).
+        let seeds = [
+            (Side::Left, 10, None),
+            (Side::Left, 11, None),
+            (Side::Left, 12, Some(0)),
+            (Side::Left, 20, Some(0)),
+            (Side::Left, 24, None),
+            // 11 frames on: a new grasp, which puts object 0 down and takes object 1.
+            (Side::Left, 35, Some(0)),
+            (Side::Left, 40, Some(1)),
+            (Side::Right, 15, Some(1)),
+        ];
+        let tracks: Vec<Track> = seeds
+            .iter()
+            .enumerate()
+            .map(|(i, &(hand, f, _))| Track {
+                id: i as u32,
+                seed: SeedRef {
+                    frame: f,
+                    index: i as u32,
+                    hand: Some(hand),
+                    score: 1.0,
+                },
+                direction: Direction::Forward,
+                points: vec![TrackPoint {
+                    frame: f,
+                    bbox: BBox::new(f as f32, 0.0, f as f32 + 4.0, 4.0),
+                    mask: None,
+                    confidence: 1.0,
+                }],
+            })
+            .collect();
+        let set = TrackSet {
+            format: "test".into(),
+            video: VideoRef {
+                num_frames: 50,
+                width: W,
+                height: H,
+                fps: 10.0,
+                sha256: None,
+                path: None,
+            },
+            producer: "test".into(),
+            tracks,
+            hands: Vec::new(),
+            models: Vec::new(),
+        };
+        let units: Vec<Unit> = seeds
+            .iter()
+            .enumerate()
+            .map(|(i, &(_, f, o))| Unit {
+                tracks: vec![i as u32],
+                seed_frame: f,
+                size: 1,
+                label: o.map_or(-1, |o| o as i32),
+                discard: None,
+            })
+            .collect();
+        let objects: Vec<ObjectGroup> = (0..2u32)
+            .map(|id| ObjectGroup {
+                id,
+                units: (0..seeds.len() as u32)
+                    .filter(|&u| seeds[u as usize].2 == Some(id))
+                    .collect(),
+                first_seed_frame: 0,
+                num_seed_frames: 0,
+                parts: Vec::new(),
+            })
+            .collect();
+        let c = Clustering {
+            params: ClusterParams::default(),
+            num_frames: 50,
+            num_seed_frames: seeds.len(),
+            frame_min_samples: Vec::new(),
+            frame_labels: Vec::new(),
+            units,
+            objects,
+            timings: Default::default(),
+        };
+        let g = grasps_of(&set, &c, 10).unwrap();
+        let ends = |v: &[GraspEnd]| v.iter().map(|e| (e.label, e.frame)).collect::<Vec<_>>();
+        assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 15)]);
+        assert_eq!(ends(&g.ends), vec![(0, 24), (1, 40), (1, 15)]);
+        let first = &g.starts[0];
+        assert_eq!(first.bbox, BBox::new(10.0, 0.0, 14.0, 4.0));
+        assert_eq!(Mask::from_coco(&first.mask).unwrap().area(), 16);
+        assert_eq!(grasps_of(&set, &c, 0).unwrap(), Grasps::default());
+    }
+
+    #[test]
+    fn the_last_seed_of_a_grasp_anchors_the_place_it_was_put_down_unless_nothing_came_there() {
+        // 128×96: the object is carried in from the right (frames 0–9, x from 100 down to 64)
+        // and put down at (20, 16) at frame 10, where it lies until frame 19. Its items are
+        // the carried ones only; the grasp's last seed is at frame 10, on the place.
+        let (w, h) = (128u32, 96u32);
+        let at = |f: u32| if f >= 10 { 20 } else { 100 - 4 * f };
+        let frames: Vec<RgbImage> = (0..20u32)
+            .map(|f| {
+                let ox = at(f);
+                RgbImage::from_fn(w, h, |x, y| {
+                    if (ox..ox + 16).contains(&x) && (16..28).contains(&y) {
+                        Rgb([200, 30, 30])
+                    } else {
+                        Rgb([90, 90, 90 + (x % 7) as u8])
+                    }
+                })
+            })
+            .collect();
+        let mk = |f: u32, x: f32| {
+            let bbox = BBox::new(x, 16.0, x + 16.0, 28.0);
+            DatasetItem {
+                frame: f,
+                label: 0,
+                bbox,
+                mask: Mask::from_box(w, h, &bbox).to_coco(),
+                support: 3,
+                score: 0.9,
+            }
+        };
+        let carried: Vec<DatasetItem> = (0..10u32).map(|f| mk(f, at(f) as f32)).collect();
+        let seed = |x: f32| {
+            let bbox = BBox::new(x, 16.0, x + 16.0, 28.0);
+            Grasps {
+                starts: Vec::new(),
+                ends: vec![GraspEnd {
+                    label: 0,
+                    frame: 10,
+                    bbox,
+                    mask: Mask::from_box(w, h, &bbox).to_coco(),
+                }],
+            }
+        };
+        let go = |g: &Grasps| {
+            let mut items = carried.clone();
+            let st = hold_from_frames(
+                &mut items,
+                g,
+                None,
+                20,
+                (w, h),
+                0.02,
+                0.7,
+                |need| Ok(stream(&frames, need)),
+                &HoldParams::default(),
+            )
+            .unwrap();
+            (items, st)
+        };
+        // Without the seed, the last item (in the hand, 44 px off) finds no place.
+        let (items, st) = go(&Grasps::default());
+        assert_eq!((st.put_down_footprints, items.len()), (0, 10));
+        let (items, st) = go(&seed(20.0));
+        assert_eq!(st.put_down_footprints, 1);
+        let after: Vec<(u32, BBox)> = items
+            .iter()
+            .filter(|i| i.frame >= 10)
+            .map(|i| (i.frame, i.bbox))
+            .collect();
+        assert_eq!(after.len(), 10, "{after:?}");
+        for (f, b) in after {
+            assert_eq!(b, BBox::new(20.0, 16.0, 36.0, 28.0), "frame {f}");
+        }
+        // A seed on bare table (a false grasp): nothing came there, nothing is anchored.
+        let (items, st) = go(&seed(40.0));
+        assert_eq!((st.put_down_footprints, items.len()), (0, 10));
     }
 }

@@ -255,6 +255,7 @@ pub fn run_pipeline(
     let t = Instant::now();
     let held = hold_from_frames(
         &mut asm.items,
+        &super::hold::grasps_of(&tracks, &c, cfg.assemble.hold.grasp_gap)?,
         Some(&mut asm.stats),
         tracks.video.num_frames,
         (tracks.video.width, tracks.video.height),
