@@ -581,25 +581,24 @@ where
                 let region = region_of(&b);
                 let start = a.saturating_sub(p.lift_search).max(2);
                 // The place was empty before the object's items entered the region.
-                let Some(entered) = ids
+                let entered = ids
                     .iter()
                     .rev()
                     .map(|&i| &items[i])
                     .find(|it| it.frame < a && it.bbox.intersection(&region) <= 0.0)
                     .map(|it| it.frame)
-                    .filter(|&f| f >= start)
-                else {
-                    continue;
-                };
-                downs.push(Place {
-                    item: ids[k],
-                    anchor: b,
-                    region: pixel_box(&region, width, height),
-                    at: end,
-                    empty: (start..=entered).rev().collect(),
-                    step: -2,
-                    seed: Some(g),
-                });
+                    .filter(|&f| f >= start);
+                if let Some(entered) = entered {
+                    downs.push(Place {
+                        item: ids[k],
+                        anchor: b,
+                        region: pixel_box(&region, width, height),
+                        at: end,
+                        empty: (start..=entered).rev().collect(),
+                        step: -2,
+                        seed: Some(g),
+                    });
+                }
             }
         }
         places.push((false, downs));
