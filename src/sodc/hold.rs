@@ -964,6 +964,33 @@ mod tests {
         }
     }
 
+    /// The lift and put-down tests' scene: 128×96, room for the object to be carried off.
+    const WIDE_W: u32 = 128;
+    const WIDE_H: u32 = 96;
+
+    /// A frame of that scene with the object, a 16×12 red rectangle, at (`ox`, 16).
+    fn wide_frame(ox: u32) -> RgbImage {
+        RgbImage::from_fn(WIDE_W, WIDE_H, |x, y| {
+            if (ox..ox + 16).contains(&x) && (16..28).contains(&y) {
+                Rgb([200, 30, 30])
+            } else {
+                Rgb([90, 90, 90 + (x % 7) as u8])
+            }
+        })
+    }
+
+    fn wide_item(frame: u32, b: [f32; 4]) -> DatasetItem {
+        let bbox = BBox::new(b[0], b[1], b[2], b[3]);
+        DatasetItem {
+            frame,
+            label: 0,
+            bbox,
+            mask: Mask::from_box(WIDE_W, WIDE_H, &bbox).to_coco(),
+            support: 3,
+            score: 0.9,
+        }
+    }
+
     /// The frames `need` of `frames`, as a video reader yields them.
     fn stream(
         frames: &[RgbImage],
@@ -1129,33 +1156,14 @@ mod tests {
     fn the_place_an_object_was_lifted_from_anchors_the_frames_before_its_first_item() {
         // 128×96: the object rests at (20, 16) in frames 0–6 and is carried off to the right
         // from frame 7 (x ≥ 60). Its items start at frame 6, half of it, already in the hand.
-        let (w, h) = (128u32, 96u32);
-        let draw = |at: Option<u32>| {
-            RgbImage::from_fn(w, h, |x, y| match at {
-                Some(ox) if (ox..ox + 16).contains(&x) && (16..28).contains(&y) => {
-                    Rgb([200, 30, 30])
-                }
-                _ => Rgb([90, 90, 90 + (x % 7) as u8]),
-            })
-        };
+        let (w, h) = (WIDE_W, WIDE_H);
         let frames: Vec<RgbImage> = (0..14u32)
-            .map(|f| draw(Some(if f <= 6 { 20 } else { 60 + 4 * (f - 7) })))
+            .map(|f| wide_frame(if f <= 6 { 20 } else { 60 + 4 * (f - 7) }))
             .collect();
-        let mk = |f: u32, b: [f32; 4]| {
-            let bbox = BBox::new(b[0], b[1], b[2], b[3]);
-            DatasetItem {
-                frame: f,
-                label: 0,
-                bbox,
-                mask: Mask::from_box(w, h, &bbox).to_coco(),
-                support: 3,
-                score: 0.9,
-            }
-        };
-        let first: Vec<DatasetItem> = std::iter::once(mk(6, [28.0, 16.0, 36.0, 28.0]))
+        let first: Vec<DatasetItem> = std::iter::once(wide_item(6, [28.0, 16.0, 36.0, 28.0]))
             .chain((7..14u32).map(|f| {
                 let x = 60.0 + 4.0 * (f - 7) as f32;
-                mk(f, [x, 16.0, x + 16.0, 28.0])
+                wide_item(f, [x, 16.0, x + 16.0, 28.0])
             }))
             .collect();
         let go = |p: &HoldParams| {
@@ -1291,32 +1299,15 @@ mod tests {
         // 128×96: the object is carried in from the right (frames 0–9, x from 100 down to 64)
         // and put down at (20, 16) at frame 10, where it lies until frame 19. Its items are
         // the carried ones only; the grasp's last seed is at frame 10, on the place.
-        let (w, h) = (128u32, 96u32);
+        let (w, h) = (WIDE_W, WIDE_H);
         let at = |f: u32| if f >= 10 { 20 } else { 100 - 4 * f };
-        let frames: Vec<RgbImage> = (0..20u32)
+        let frames: Vec<RgbImage> = (0..20u32).map(|f| wide_frame(at(f))).collect();
+        let carried: Vec<DatasetItem> = (0..10u32)
             .map(|f| {
-                let ox = at(f);
-                RgbImage::from_fn(w, h, |x, y| {
-                    if (ox..ox + 16).contains(&x) && (16..28).contains(&y) {
-                        Rgb([200, 30, 30])
-                    } else {
-                        Rgb([90, 90, 90 + (x % 7) as u8])
-                    }
-                })
+                let x = at(f) as f32;
+                wide_item(f, [x, 16.0, x + 16.0, 28.0])
             })
             .collect();
-        let mk = |f: u32, x: f32| {
-            let bbox = BBox::new(x, 16.0, x + 16.0, 28.0);
-            DatasetItem {
-                frame: f,
-                label: 0,
-                bbox,
-                mask: Mask::from_box(w, h, &bbox).to_coco(),
-                support: 3,
-                score: 0.9,
-            }
-        };
-        let carried: Vec<DatasetItem> = (0..10u32).map(|f| mk(f, at(f) as f32)).collect();
         let seed = |x: f32| {
             let bbox = BBox::new(x, 16.0, x + 16.0, 28.0);
             Grasps {
