@@ -514,7 +514,7 @@ fn footprints<I>(
 where
     I: Iterator<Item = Result<(u32, RgbImage)>>,
 {
-    if p.lift_search == 0 || num_frames < 5 {
+    if p.lift_search == 0 || num_frames < 3 {
         return Ok((Vec::new(), 0));
     }
     let end = num_frames - 1;
