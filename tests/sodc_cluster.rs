@@ -476,3 +476,93 @@ fn one_object_tracked_at_two_extents_is_one_object_but_a_spread_tracker_is_not_m
             .all(|i| i.bbox == tight(i.frame) || i.bbox == wide(i.frame))
     );
 }
+
+#[test]
+fn a_run_of_one_hands_seeds_that_no_group_claims_is_an_object_voted_on_near_its_seeds() {
+    use showtell::primitives::Side;
+    let (w, h) = (320u32, 240u32);
+    let a = BBox::new(40.0, 40.0, 100.0, 100.0);
+    // Object B, carried right by 4 px a frame while the left hand holds it.
+    let b = |t: u32| {
+        let x = 120.0 + 4.0 * t as f32 - 80.0;
+        BBox::new(x, 120.0, x + 40.0, 160.0)
+    };
+    // A look-alike place of its own for each wrong tracker: no two wrong trackers agree.
+    let wrong = |k: u32| {
+        let (x, y) = (5.0 + 35.0 * (k % 9) as f32, 165.0 + 35.0 * (k / 9) as f32);
+        BBox::new(x, y, x + 30.0, y + 30.0)
+    };
+    let with_hand = |mut t: Track, hand: Side| {
+        t.seed.hand = Some(hand);
+        t
+    };
+    // A: 20 right-hand seeds (frames 0–19) whose trackers agree over all 40 frames, so a group
+    // needs ⌈0.2 × 20⌉ = 4 trackers.
+    let mut tracks: Vec<Track> = (0..20)
+        .map(|i| with_hand(masked_track(i, i, 0..40, (w, h), move |_| a), Side::Right))
+        .collect();
+    // Seeds whose trackers hold their object only within 3 frames of the seed.
+    let near_seed = |id: u32, seed: u32, k: u32, hand: Side, obj: &dyn Fn(u32) -> BBox| {
+        let obj: Vec<BBox> = (0..40).map(obj).collect();
+        let t = masked_track(id, seed, 0..40, (w, h), move |t| {
+            if t.abs_diff(seed) <= 3 {
+                obj[t as usize]
+            } else {
+                wrong(k)
+            }
+        });
+        with_hand(t, hand)
+    };
+    // B: left-hand seeds at frames 20–28 (9 seed frames), none of which 3c keeps.
+    tracks.extend((0..9).map(|k| near_seed(20 + k, 20 + k, k, Side::Left, &b)));
+    // Too short a run: three left-hand seeds at 34–36.
+    let c_box = |_| BBox::new(250.0, 20.0, 290.0, 60.0);
+    tracks.extend((0..3).map(|k| near_seed(29 + k, 34 + k, 9 + k, Side::Left, &c_box)));
+    // Right after A's seeds, five right-hand ones that join nothing: A's, missed by its group.
+    tracks.extend((0..5).map(|k| near_seed(32 + k, 20 + k, 12 + k, Side::Right, &c_box)));
+    let set = TrackSet::new(small_video(40, w, h), "unclaimed run", tracks);
+
+    let c = cluster(&set, &ClusterParams::default()).unwrap();
+    assert_eq!(c.objects.len(), 2, "{:?}", c.objects);
+    assert_eq!(c.objects[0].units.len(), 20);
+    assert_eq!(c.objects[0].vote_radius, None);
+    let o = &c.objects[1];
+    assert_eq!(o.units, (20..29).collect::<Vec<u32>>());
+    assert_eq!((o.first_seed_frame, o.num_seed_frames), (20, 9));
+    assert_eq!(o.vote_radius, Some(3));
+    assert!(
+        o.units
+            .iter()
+            .all(|&u| c.units[u as usize].discard.is_none())
+    );
+    // The short run and the right hand's seeds stay noise.
+    for u in 29..37 {
+        assert!(
+            matches!(c.units[u].discard, Some(Discard::Noise { .. })),
+            "unit {u}: {:?}",
+            c.units[u].discard
+        );
+    }
+    // B has an item in every frame within 3 of one of its seeds, on its box; its trackers'
+    // wrong places never vote.
+    let asm = assemble(&set, &c, &AssembleParams::default()).unwrap();
+    let items_b: Vec<_> = asm.items.iter().filter(|i| i.label == 1).collect();
+    assert_eq!(
+        items_b.iter().map(|i| i.frame).collect::<Vec<_>>(),
+        (17..=31).collect::<Vec<u32>>()
+    );
+    assert!(items_b.iter().all(|i| i.bbox == b(i.frame)), "{items_b:?}");
+    assert_eq!(asm.items.iter().filter(|i| i.label == 0).count(), 40);
+
+    // Off: B's seeds are noise and nothing of it is kept.
+    let off = cluster(
+        &set,
+        &ClusterParams {
+            unclaimed_gap: 0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(off.objects.len(), 1);
+    assert!(matches!(off.units[20].discard, Some(Discard::Noise { .. })));
+}

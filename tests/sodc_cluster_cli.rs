@@ -154,3 +154,83 @@ fn a_dataset_clustered_from_tracked_seeds_names_the_trackers_backbone() {
         );
     }
 }
+
+/// Step 3d on the case it was made for: in partial/0 the hand lifts object 1 fast past an
+/// untouched object with the same red wheels and later swings it into the tray, and every
+/// tracker of its 29 seeds is half on the look-alike or the table, so step 3c keeps nothing of
+/// it. Its seeds, voted on only near themselves, and step 4c's lift and put-down places find it
+/// in nearly every frame. Real processes: the oracle's seeds, the real tracker, `sodc eval`.
+#[test]
+fn an_object_whose_trackers_all_go_wrong_away_from_its_seeds_is_found_from_its_grasp() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    ok(
+        &[
+            "synth", "--preset", "partial", "--seed", "0", "--out", "scene",
+        ],
+        d,
+    );
+    ok(
+        &[
+            "sodc",
+            "oracle",
+            "--gt",
+            "scene/gt.json",
+            "--out",
+            "oracle.json.gz",
+            "--seeds-out",
+            "seeds.json",
+            "--seed",
+            "0",
+        ],
+        d,
+    );
+    ok(
+        &[
+            "sodc",
+            "track",
+            "--video",
+            "scene/video.mp4",
+            "--seeds",
+            "seeds.json",
+            "--out",
+            "t.json.gz",
+            "--threads",
+            "1",
+            "--no-cache",
+        ],
+        d,
+    );
+    std::fs::write(d.join("off.json"), r#"{"cluster":{"unclaimed_gap":0}}"#).unwrap();
+    let eval = |ds: &str, params: Option<&str>| -> serde_json::Value {
+        let mut args = cluster("t.json.gz", "scene/video.mp4", ds).to_vec();
+        if let Some(p) = params {
+            args.extend(["--params", p]);
+        }
+        ok(&args, d);
+        let out = ok(
+            &[
+                "sodc",
+                "eval",
+                "--dataset",
+                ds,
+                "--gt",
+                "scene/gt.json",
+                "--json",
+            ],
+            d,
+        );
+        serde_json::from_str(&out).unwrap()
+    };
+    let on = eval("ds", None);
+    assert_eq!(on["found_once"], 3, "{on}");
+    assert!(on["missed"].as_array().unwrap().is_empty(), "{on}");
+    let (p, r) = (
+        on["precision"].as_f64().unwrap(),
+        on["recall"].as_f64().unwrap(),
+    );
+    assert!(p >= 0.95 && r >= 0.95, "precision {p}, recall {r}");
+    let off = eval("ds_off", Some("off.json"));
+    assert_eq!(off["missed"], serde_json::json!([1]), "{off}");
+    assert!(off["recall"].as_f64().unwrap() < 0.7, "{off}");
+}

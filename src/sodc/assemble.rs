@@ -168,13 +168,22 @@ pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Resu
                         (u != u32::MAX && object_of_unit[u as usize] == o.id).then_some((u, t, l))
                     })
                     .collect();
+                // A step-3d object's trackers vote only near their seed.
+                let near = |u: u32| {
+                    o.vote_radius
+                        .is_none_or(|r| c.units[u as usize].seed_frame.abs_diff(f) <= r)
+                };
+                boxes.retain(|b| near(b.0));
                 boxes.sort_unstable();
                 // One vote per cluster track: a joined seed has two boxes in its seed frame.
                 boxes.dedup_by_key(|b| b.0);
-                let Some((consensus, support, voters)) = consensus(&boxes, o) else {
+                let Some((consensus, support, mut voters)) = consensus(&boxes, o) else {
                     stats[o.id as usize][1] += 1;
                     continue;
                 };
+                if o.vote_radius.is_some() {
+                    voters = o.units.iter().filter(|&&u| near(u)).count();
+                }
                 let needed = (params.min_support * voters as f64).ceil().max(1.0) as usize;
                 if support < needed {
                     stats[o.id as usize][1] += 1;

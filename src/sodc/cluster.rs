@@ -4,6 +4,8 @@
 //! 3b. Each track (or each seed's forward+backward pair, see [`ClusterParams::join_directions`])
 //!     becomes a *cluster track*: its set of (frame, cluster label) elements.
 //! 3c. DBSCAN over cluster tracks with distance 1 − Jaccard; each cluster is one object.
+//! 3d. A hand's run of seeds that no object claimed is an object of its own, voted on only near
+//!     its seeds (see [`ClusterParams::unclaimed_gap`]).
 //!
 //! Reading of the paper's min-samples rule ("boxes / (2 × seed frames)"): see [`MinSamples`].
 
@@ -13,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::dbscan::{self, NOISE, Neighborhoods};
 use super::track::TrackSet;
-use crate::primitives::BBox;
+use crate::primitives::{BBox, Side};
 
 /// How step 3a chooses DBSCAN's `min_samples` for a frame.
 ///
@@ -107,6 +109,20 @@ pub struct ClusterParams {
     /// object over a neighbour nests the neighbour's box as well, but never matches it, which
     /// is what the second condition tells apart. Above 1 never merges.
     pub nested_share: f64,
+    /// Step 3d: a hand's seeds that joined no object (noise or small groups), at most this many
+    /// frames apart, with no kept seed of that hand within [`ClusterParams::unclaimed_margin`]
+    /// frames, and spanning as many seed frames as a group needs, are one object. A tracker is
+    /// right near its seed and may go wrong far from it: an object moved fast past a look-alike
+    /// leaves half of each tracker on the look-alike and half on the table, so no two
+    /// whole-video tracks agree and step 3c keeps nothing of it, although its seeds are the
+    /// in-hand detector's answer in every frame of the grasp (partial/0). In step 4 such an
+    /// object's trackers vote only within this many frames of their seed
+    /// ([`ObjectGroup::vote_radius`]); step 4c finds where it lay before and after. Seeds
+    /// without a side never form a run: they may be two hands' interleaved. 0 turns it off.
+    pub unclaimed_gap: u32,
+    /// See [`ClusterParams::unclaimed_gap`]: seeds next to a kept object's seeds of the same
+    /// hand are that object's, missed by its group.
+    pub unclaimed_margin: u32,
 }
 
 impl Default for ClusterParams {
@@ -124,6 +140,8 @@ impl Default for ClusterParams {
             max_hand_follow: 0.5,
             duplicate_share: 0.5,
             nested_share: 0.6,
+            unclaimed_gap: 3,
+            unclaimed_margin: 5,
         }
     }
 }
@@ -205,6 +223,10 @@ pub struct ObjectGroup {
     /// part seen only late in the video does not starve the frames before it.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub parts: Vec<Vec<u32>>,
+    /// Set for an object of step 3d (a run of unclaimed seeds): in step 4 its trackers vote only
+    /// in frames within this many of their seed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vote_radius: Option<u32>,
 }
 
 /// The outcome of steps 3a–3c, kept whole so a report can show why each track went where.
@@ -407,9 +429,11 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
                 num_seed_frames: seeds.len(),
                 units: g,
                 parts,
+                vote_radius: None,
             }
         })
         .collect();
+    objects.extend(unclaimed_runs(set, &mut units, &objects, needed, params));
     objects.sort_by_key(|o| (o.first_seed_frame, o.units[0]));
     for (i, o) in objects.iter_mut().enumerate() {
         o.id = i as u32;
@@ -425,6 +449,89 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
         objects,
         timings,
     })
+}
+
+/// Step 3d ([`ClusterParams::unclaimed_gap`]): objects made of runs of one hand's discarded
+/// seeds. Their units are taken out of the discarded (`discard` cleared, the 3c label kept).
+fn unclaimed_runs(
+    set: &TrackSet,
+    units: &mut [Unit],
+    objects: &[ObjectGroup],
+    needed: usize,
+    params: &ClusterParams,
+) -> Vec<ObjectGroup> {
+    let (gap, margin) = (params.unclaimed_gap, params.unclaimed_margin);
+    if gap == 0 {
+        return Vec::new();
+    }
+    let mut kept = vec![false; units.len()];
+    for o in objects {
+        for &u in &o.units {
+            kept[u as usize] = true;
+        }
+    }
+    let hand_of = |u: &Unit| set.tracks[u.tracks[0] as usize].seed.hand;
+    let mut out = Vec::new();
+    // Seeds without a side may be two hands' (or clicks on two objects) interleaved in time.
+    for hand in [Some(Side::Left), Some(Side::Right)] {
+        // (seed frame, unit) of the hand's noise and small-group seeds, in frame order; seeds
+        // on the hand itself ([`Discard::FollowsHand`]) never make an object.
+        let mut seeds: Vec<(u32, u32)> = units
+            .iter()
+            .enumerate()
+            .filter(|(u, unit)| {
+                !kept[*u]
+                    && hand_of(unit) == hand
+                    && matches!(
+                        unit.discard,
+                        Some(Discard::Noise { .. } | Discard::SmallGroup { .. })
+                    )
+            })
+            .map(|(u, unit)| (unit.seed_frame, u as u32))
+            .collect();
+        seeds.sort_unstable();
+        let kept_frames: Vec<u32> = units
+            .iter()
+            .enumerate()
+            .filter(|(u, unit)| kept[*u] && hand_of(unit) == hand)
+            .map(|(_, unit)| unit.seed_frame)
+            .collect();
+        let mut start = 0;
+        for k in 1..=seeds.len() {
+            if k < seeds.len() && seeds[k].0 <= seeds[k - 1].0 + gap {
+                continue;
+            }
+            let run = &seeds[start..k];
+            start = k;
+            let (first, last) = (run[0].0, run[run.len() - 1].0);
+            let mut frames: Vec<u32> = run.iter().map(|s| s.0).collect();
+            frames.dedup();
+            let near_kept = kept_frames
+                .iter()
+                .any(|&f| f + margin >= first && f <= last + margin);
+            tracing::debug!(
+                "unclaimed run of {hand:?} seeds, frames {first}-{last}: {} seed frames \
+                 ({needed} needed), kept seed within {margin} frames: {near_kept}",
+                frames.len()
+            );
+            if frames.len() < needed || near_kept {
+                continue;
+            }
+            let g: Vec<u32> = run.iter().map(|s| s.1).collect();
+            for &u in &g {
+                units[u as usize].discard = None;
+            }
+            out.push(ObjectGroup {
+                id: 0,
+                first_seed_frame: first,
+                num_seed_frames: frames.len(),
+                units: g,
+                parts: Vec::new(),
+                vote_radius: Some(gap),
+            });
+        }
+    }
+    out
 }
 
 /// Frames two groups must share before their labels are compared.

@@ -55,7 +55,10 @@ pub struct HoldParams {
     /// took it ([`grasps_of`]). That footprint becomes a still reference at frame 0 (0: no
     /// search). An object whose last items are still in the hand gets the grasp's last seed, on
     /// the place it was put down, as a still reference, when enough of it differs between the
-    /// last frame and a still frame before the object arrived (see [`MIN_SEED_CHANGE`]).
+    /// last frame and a still frame before the object arrived, searched up to `lift_search`
+    /// frames before that seed (see [`MIN_SEED_CHANGE`]). 60 frames, not 30: in partial/0 the
+    /// arm swings the object to its place past the region for the 25 frames before the
+    /// release, so the last still frame of the empty place is 33 frames before it.
     pub lift_search: u32,
     pub lift_margin: f32,
     /// Seed frames of one hand at most this far apart are one grasp (see [`grasps_of`]; 0: the
@@ -83,7 +86,7 @@ impl Default for HoldParams {
             // when it was taken, and a looser one accepts a table close to the object's colour.
             max_diff: 0.1,
             min_unchanged: 0.5,
-            lift_search: 30,
+            lift_search: 60,
             lift_margin: 1.0,
             grasp_gap: 10,
             max_shrink: 0.8,
@@ -396,8 +399,10 @@ pub struct Grasps {
 
 /// The grasps of `set`'s seeds: per hand, runs of seed frames at most `max_gap` apart. A run's
 /// start belongs to the object of its first seed that joined an object, its end to the object
-/// of its last (a hand that puts one object down and takes the next within `max_gap` frames
-/// makes one run). Seeds without a hand side form their own runs.
+/// of its last. A hand that puts one object down and takes the next within `max_gap` frames
+/// makes one run: it is cut where the seeds' object changes, and inside the run only seeds that
+/// joined an object mark a grasp's ends (noise seeds there are as often the empty hand leaving
+/// one object as the first touch of the next). Seeds without a hand side form their own runs.
 pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32) -> Result<Grasps> {
     let (w, h) = (set.video.width, set.video.height);
     let mut out = Grasps::default();
@@ -457,12 +462,21 @@ pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32) -> Result<Grasps>
             }
             let r = &run[start..k];
             start = k;
-            if let Some(label) = r.iter().find_map(|s| s.2) {
-                out.starts.push(end(label, (r[0].0, r[0].1))?);
+            // The run's objects in order: (label, first and last seed index of its stretch).
+            let mut stretches: Vec<(u32, usize, usize)> = Vec::new();
+            for (i, s) in r.iter().enumerate() {
+                match (s.2, stretches.last_mut()) {
+                    (Some(l), Some(last)) if last.0 == l => last.2 = i,
+                    (Some(l), _) => stretches.push((l, i, i)),
+                    (None, _) => {}
+                }
             }
-            if let Some(label) = r.iter().rev().find_map(|s| s.2) {
-                out.ends
-                    .push(end(label, (r[r.len() - 1].0, r[r.len() - 1].1))?);
+            let n = stretches.len();
+            for (j, &(label, first, last)) in stretches.iter().enumerate() {
+                let first = if j == 0 { 0 } else { first };
+                let last = if j + 1 == n { r.len() - 1 } else { last };
+                out.starts.push(end(label, (r[first].0, r[first].1))?);
+                out.ends.push(end(label, (r[last].0, r[last].1))?);
             }
         }
     }
@@ -572,8 +586,13 @@ where
                 .ends
                 .iter()
                 .filter(|g| g.label == last.label && g.frame + p.lift_search > last.frame)
-                .filter(|g| !has_item_at(g.frame))
                 .max_by_key(|g| g.frame);
+            tracing::debug!(
+                label = last.label,
+                last = last.frame,
+                seed = ?grasp.map(|g| g.frame),
+                "put-down"
+            );
             // Not the last item: often the hand still covers most of the object when its trackers
             // let go, and the part left in view would stand for the whole (partial/1, object 2).
             if let Some(g) = grasp {
@@ -628,11 +647,14 @@ where
             if found.is_some() {
                 continue;
             }
+            // Another object's pixels are not this one's place; the object's own item there
+            // is replaced by the anchor.
             found = anchor_of(pl, k, items, &crops, (width, height), cell, limit)?.filter(|a| {
-                !items
-                    .iter()
-                    .chain(&out)
-                    .any(|o| o.frame == a.frame && o.bbox.iou(&a.bbox) as f64 > exclusive_iou)
+                !items.iter().chain(&out).any(|o| {
+                    o.label != a.label
+                        && o.frame == a.frame
+                        && o.bbox.iou(&a.bbox) as f64 > exclusive_iou
+                })
             });
         }
         if let Some(f) = found {
@@ -802,8 +824,19 @@ where
     )?;
     let mut anchors = BTreeSet::new();
     for it in placed {
-        anchors.insert(items.len());
-        items.push(it);
+        match items
+            .iter()
+            .position(|o| o.label == it.label && o.frame == it.frame)
+        {
+            Some(i) => {
+                anchors.insert(i);
+                items[i] = it;
+            }
+            None => {
+                anchors.insert(items.len());
+                items.push(it);
+            }
+        }
     }
     let gaps = plan(items, num_frames, &anchors, p);
     let mut st = HoldStats {
@@ -1212,9 +1245,12 @@ mod tests {
             (Side::Left, 12, Some(0)),
             (Side::Left, 20, Some(0)),
             (Side::Left, 24, None),
-            // 11 frames on: a new grasp, which puts object 0 down and takes object 1.
+            // 11 frames on: a new grasp, which puts object 0 down and takes object 1. The
+            // noise seed between them marks neither's end; the one after object 1 is its end.
             (Side::Left, 35, Some(0)),
+            (Side::Left, 37, None),
             (Side::Left, 40, Some(1)),
+            (Side::Left, 44, None),
             (Side::Right, 15, Some(1)),
         ];
         let tracks: Vec<Track> = seeds
@@ -1272,6 +1308,7 @@ mod tests {
                 first_seed_frame: 0,
                 num_seed_frames: 0,
                 parts: Vec::new(),
+                vote_radius: None,
             })
             .collect();
         let c = Clustering {
@@ -1286,8 +1323,8 @@ mod tests {
         };
         let g = grasps_of(&set, &c, 10).unwrap();
         let ends = |v: &[GraspEnd]| v.iter().map(|e| (e.label, e.frame)).collect::<Vec<_>>();
-        assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 15)]);
-        assert_eq!(ends(&g.ends), vec![(0, 24), (1, 40), (1, 15)]);
+        assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 40), (1, 15)]);
+        assert_eq!(ends(&g.ends), vec![(0, 24), (0, 35), (1, 44), (1, 15)]);
         let first = &g.starts[0];
         assert_eq!(first.bbox, BBox::new(10.0, 0.0, 14.0, 4.0));
         assert_eq!(Mask::from_coco(&first.mask).unwrap().area(), 16);
@@ -1320,8 +1357,7 @@ mod tests {
                 }],
             }
         };
-        let go = |g: &Grasps| {
-            let mut items = carried.clone();
+        let go_from = |mut items: Vec<DatasetItem>, g: &Grasps| {
             let st = hold_from_frames(
                 &mut items,
                 g,
@@ -1336,6 +1372,7 @@ mod tests {
             .unwrap();
             (items, st)
         };
+        let go = |g: &Grasps| go_from(carried.clone(), g);
         // Without the seed, the last item (in the hand, 44 px off) finds no place.
         let (items, st) = go(&Grasps::default());
         assert_eq!((st.put_down_footprints, items.len()), (0, 10));
@@ -1353,5 +1390,23 @@ mod tests {
         // A seed on bare table (a false grasp): nothing came there, nothing is anchored.
         let (items, st) = go(&seed(40.0));
         assert_eq!((st.put_down_footprints, items.len()), (0, 10));
+        // A seed that joined the object: its item there (with the fingers, 6 px too wide) is
+        // replaced by the seed, which anchors the frames after it.
+        let mut joined = carried.clone();
+        joined.push(wide_item(10, [14.0, 12.0, 36.0, 28.0]));
+        let (items, st) = go_from(joined, &seed(20.0));
+        assert_eq!((st.put_down_footprints, items.len()), (1, 20));
+        let at_10: Vec<BBox> = items
+            .iter()
+            .filter(|i| i.frame == 10)
+            .map(|i| i.bbox)
+            .collect();
+        assert_eq!(at_10, vec![BBox::new(20.0, 16.0, 36.0, 28.0)]);
+        assert!(
+            items
+                .iter()
+                .filter(|i| i.frame > 10)
+                .all(|i| i.bbox == at_10[0])
+        );
     }
 }
