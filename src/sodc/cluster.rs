@@ -496,13 +496,7 @@ fn unclaimed_runs(
             .filter(|(u, unit)| kept[*u] && hand_of(unit) == hand)
             .map(|(_, unit)| unit.seed_frame)
             .collect();
-        let mut start = 0;
-        for k in 1..=seeds.len() {
-            if k < seeds.len() && seeds[k].0 <= seeds[k - 1].0 + gap {
-                continue;
-            }
-            let run = &seeds[start..k];
-            start = k;
+        for run in seeds.chunk_by(|a, b| b.0 <= a.0 + gap) {
             let (first, last) = (run[0].0, run[run.len() - 1].0);
             let mut frames: Vec<u32> = run.iter().map(|s| s.0).collect();
             frames.dedup();

@@ -449,19 +449,13 @@ pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32) -> Result<Grasps>
         })
     };
     for hand in [Some(Side::Left), Some(Side::Right), None] {
-        let mut run: Vec<(u32, &TrackPoint, Option<u32>)> = seeds
+        let mut mine: Vec<(u32, &TrackPoint, Option<u32>)> = seeds
             .values()
             .filter(|s| s.0 == hand)
             .map(|s| (s.1, s.2, s.3))
             .collect();
-        run.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.bbox.x0.total_cmp(&b.1.bbox.x0)));
-        let mut start = 0;
-        for k in 1..=run.len() {
-            if k < run.len() && run[k].0 <= run[k - 1].0 + max_gap {
-                continue;
-            }
-            let r = &run[start..k];
-            start = k;
+        mine.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.bbox.x0.total_cmp(&b.1.bbox.x0)));
+        for r in mine.chunk_by(|a, b| b.0 <= a.0 + max_gap) {
             // The run's objects in order: (label, first and last seed index of its stretch).
             let mut stretches: Vec<(u32, usize, usize)> = Vec::new();
             for (i, s) in r.iter().enumerate() {
