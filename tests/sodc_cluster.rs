@@ -477,6 +477,41 @@ fn one_object_tracked_at_two_extents_is_one_object_but_a_spread_tracker_is_not_m
     );
 }
 
+/// The nesting bar is half the shared frames: sort/1's wheel assembly at two extents nested
+/// in 55 % of its 29 shared frames and shared a step-3a cluster in 21 %, so at 60 % its second
+/// group stayed an object of its own (split, 23 of 70 items right).
+#[test]
+fn two_extents_that_nest_in_just_over_half_their_frames_are_one_object() {
+    let (w, h) = (320u32, 240u32);
+    let tight: fn(u32) -> BBox = |_| BBox::new(40.0, 40.0, 100.0, 100.0);
+    // Agrees with the tight box in 10 of 40 frames, holds it in 12 more, and elsewhere has
+    // drifted right so that only a sixth of the tight box is inside: nested in 22 of 40 (55 %).
+    let wide: fn(u32) -> BBox = |t| match t % 4 {
+        0 => BBox::new(40.0, 40.0, 110.0, 100.0),
+        1 => BBox::new(40.0, 40.0, 160.0, 100.0),
+        2 if t < 8 => BBox::new(40.0, 40.0, 160.0, 100.0),
+        _ => BBox::new(90.0, 40.0, 190.0, 100.0),
+    };
+    let mut tracks: Vec<Track> = Vec::new();
+    for (k, f) in [tight, wide].into_iter().enumerate() {
+        let k = k as u32;
+        tracks.extend((0..3).map(|i| masked_track(3 * k + i, 2 + 3 * k + i, 0..40, (w, h), f)));
+    }
+    let set = TrackSet::new(small_video(40, w, h), "two extents, 55 % nested", tracks);
+    let c = cluster(&set, &ClusterParams::default()).unwrap();
+    assert_eq!(c.objects.len(), 1, "{:?}", c.objects);
+    assert_eq!((c.objects[0].units.len(), c.objects[0].parts.len()), (6, 2));
+    let at_60 = cluster(
+        &set,
+        &ClusterParams {
+            nested_share: 0.6,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(at_60.objects.len(), 2, "{:?}", at_60.objects);
+}
+
 #[test]
 fn a_run_of_one_hands_seeds_that_no_group_claims_is_an_object_voted_on_near_its_seeds() {
     use showtell::primitives::Side;

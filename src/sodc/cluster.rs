@@ -107,7 +107,10 @@ pub struct ClusterParams {
     /// its wheels, a part with the fingers that hold it) falls into two step-3a clusters in
     /// most frames, so the shared-cluster test above does not join it. A tracker spread from its
     /// object over a neighbour nests the neighbour's box as well, but never matches it, which
-    /// is what the second condition tells apart. Above 1 never merges.
+    /// is what the second condition tells apart. Half, not 0.6: sort/1's wheel assembly at two
+    /// extents nested in 55 % of its frames (and shared a cluster in 21 %); it is the only pair
+    /// of groups in the 14 synth scenes that passes the second condition and nests in 50–60 %
+    /// of its frames (the next below nests in 46 %). Above 1 never merges.
     pub nested_share: f64,
     /// Step 3d: a hand's seeds that joined no object (noise or small groups), at most this many
     /// frames apart, with no kept seed of that hand within [`ClusterParams::unclaimed_margin`]
@@ -139,7 +142,7 @@ impl Default for ClusterParams {
             min_group_fraction: 0.2,
             max_hand_follow: 0.5,
             duplicate_share: 0.5,
-            nested_share: 0.6,
+            nested_share: 0.5,
             unclaimed_gap: 3,
             unclaimed_margin: 5,
         }
