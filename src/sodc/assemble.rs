@@ -137,19 +137,8 @@ type FrameOutcome = (Vec<DatasetItem>, Vec<[u32; 4]>);
 pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Result<Assembly> {
     params.validate()?;
     let (w, h) = (set.video.width, set.video.height);
-    // unit index per track, object per unit.
-    let mut unit_of_track = vec![u32::MAX; set.tracks.len()];
-    for (u, unit) in c.units.iter().enumerate() {
-        for &t in &unit.tracks {
-            unit_of_track[t as usize] = u as u32;
-        }
-    }
-    let mut object_of_unit = vec![u32::MAX; c.units.len()];
-    for o in &c.objects {
-        for &u in &o.units {
-            object_of_unit[u as usize] = o.id;
-        }
-    }
+    let unit_of_track = c.unit_of_track(set.tracks.len());
+    let object_of_unit = c.object_of_unit();
     let n_obj = c.objects.len();
 
     let per_frame: Vec<Result<FrameOutcome>> = (0..c.num_frames)
@@ -164,8 +153,8 @@ pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Resu
                 let mut boxes: Vec<(u32, u32, i32)> = labels
                     .iter()
                     .filter_map(|&(t, l)| {
-                        let u = unit_of_track[t as usize];
-                        (u != u32::MAX && object_of_unit[u as usize] == o.id).then_some((u, t, l))
+                        let u = unit_of_track.get(t as usize).copied().flatten()?;
+                        (object_of_unit[u as usize] == Some(o.id)).then_some((u, t, l))
                     })
                     .collect();
                 // A step-3d object's trackers vote only near their seed.

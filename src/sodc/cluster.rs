@@ -260,7 +260,38 @@ pub struct StageTimings {
     pub tracks_s: f64,
 }
 
+/// Per unit (of `num_units`): the object whose `units` hold it, if any.
+pub(crate) fn object_of_units(objects: &[ObjectGroup], num_units: usize) -> Vec<Option<u32>> {
+    let mut of = vec![None; num_units];
+    for o in objects {
+        for &u in &o.units {
+            if let Some(x) = of.get_mut(u as usize) {
+                *x = Some(o.id);
+            }
+        }
+    }
+    of
+}
+
 impl Clustering {
+    /// Per unit: the object it joined, if any.
+    pub fn object_of_unit(&self) -> Vec<Option<u32>> {
+        object_of_units(&self.objects, self.units.len())
+    }
+
+    /// Per track of a set of `num_tracks`: the unit it belongs to, if any.
+    pub fn unit_of_track(&self, num_tracks: usize) -> Vec<Option<u32>> {
+        let mut of = vec![None; num_tracks];
+        for (u, unit) in self.units.iter().enumerate() {
+            for &t in &unit.tracks {
+                if let Some(x) = of.get_mut(t as usize) {
+                    *x = Some(u as u32);
+                }
+            }
+        }
+        of
+    }
+
     /// Step 3a label of `track` in `frame`, if it has a box there.
     pub fn label_of(&self, frame: u32, track: u32) -> Option<i32> {
         self.frame_labels
@@ -467,12 +498,10 @@ fn unclaimed_runs(
     if gap == 0 {
         return Vec::new();
     }
-    let mut kept = vec![false; units.len()];
-    for o in objects {
-        for &u in &o.units {
-            kept[u as usize] = true;
-        }
-    }
+    let kept: Vec<bool> = object_of_units(objects, units.len())
+        .iter()
+        .map(Option::is_some)
+        .collect();
     let hand_of = |u: &Unit| set.tracks[u.tracks[0] as usize].seed.hand;
     let mut out = Vec::new();
     // Seeds without a side may be two hands' (or clicks on two objects) interleaved in time.
@@ -843,6 +872,23 @@ fn cluster_track_bits(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn units_map_to_their_object_and_ids_past_the_end_are_ignored() {
+        let group = |id: u32, units: Vec<u32>| ObjectGroup {
+            id,
+            units,
+            first_seed_frame: 0,
+            num_seed_frames: 1,
+            parts: Vec::new(),
+            vote_radius: None,
+        };
+        let objects = [group(1, vec![0, 3]), group(0, vec![2, 9])];
+        assert_eq!(
+            object_of_units(&objects, 5),
+            [Some(1), None, Some(0), Some(1), None]
+        );
+    }
 
     #[test]
     fn sweep_neighbors_equal_brute_force() {

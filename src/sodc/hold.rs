@@ -409,22 +409,12 @@ pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32) -> Result<Grasps>
     if max_gap == 0 {
         return Ok(out);
     }
-    let mut object_of_unit = vec![None; c.units.len()];
-    for o in &c.objects {
-        for &u in &o.units {
-            if let Some(x) = object_of_unit.get_mut(u as usize) {
-                *x = Some(o.id);
-            }
-        }
-    }
-    let mut object_of_track = vec![None; set.tracks.len()];
-    for (u, unit) in c.units.iter().enumerate() {
-        for &t in &unit.tracks {
-            if let Some(x) = object_of_track.get_mut(t as usize) {
-                *x = object_of_unit[u];
-            }
-        }
-    }
+    let object_of_unit = c.object_of_unit();
+    let object_of_track: Vec<Option<u32>> = c
+        .unit_of_track(set.tracks.len())
+        .into_iter()
+        .map(|u| u.and_then(|u| object_of_unit[u as usize]))
+        .collect();
     // Per seed: (hand, frame, point, object), from whichever of its tracks has its seed frame.
     type Seed<'a> = (Option<Side>, u32, &'a TrackPoint, Option<u32>);
     let mut seeds: BTreeMap<u32, Seed> = BTreeMap::new();
