@@ -264,6 +264,13 @@ fn bad_parameters_and_sets_are_errors() {
                 ..Default::default()
             },
         ),
+        (
+            "nested_min_same",
+            ClusterParams {
+                nested_min_same: 1.2,
+                ..Default::default()
+            },
+        ),
     ] {
         let e = cluster(&set, &p).unwrap_err();
         assert!(format!("{e}").contains(name), "{name}: {e}");
@@ -479,7 +486,7 @@ fn one_object_tracked_at_two_extents_is_one_object_but_a_spread_tracker_is_not_m
 
 /// The nesting bar is half the shared frames: sort/1's wheel assembly at two extents nested
 /// in 55 % of its 29 shared frames and shared a step-3a cluster in 21 %, so at 60 % its second
-/// group stayed an object of its own (split, 23 of 70 items right).
+/// group stayed an object of its own (split).
 #[test]
 fn two_extents_that_nest_in_just_over_half_their_frames_are_one_object() {
     let (w, h) = (320u32, 240u32);
@@ -510,6 +517,41 @@ fn two_extents_that_nest_in_just_over_half_their_frames_are_one_object() {
     )
     .unwrap();
     assert_eq!(at_60.objects.len(), 2, "{:?}", at_60.objects);
+}
+
+/// The shared-cluster bar of the nested merge is 5 % of the shared frames: distractors/0's and
+/// distractors/1's objects at two extents matched in only 10 % and 17 % of theirs, and at 20 %
+/// each stayed split. A spread tracker, which never matches, stays apart (test above).
+#[test]
+fn two_extents_that_agree_in_a_tenth_of_their_frames_are_one_object() {
+    let (w, h) = (320u32, 240u32);
+    let tight: fn(u32) -> BBox = |_| BBox::new(40.0, 40.0, 100.0, 100.0);
+    // Agrees with the tight box in frames 0, 13, 26 and 39, and holds it at IoU 0.5 elsewhere.
+    let wide: fn(u32) -> BBox = |t| {
+        if t % 13 == 0 {
+            BBox::new(40.0, 40.0, 110.0, 100.0)
+        } else {
+            BBox::new(40.0, 40.0, 160.0, 100.0)
+        }
+    };
+    let mut tracks: Vec<Track> = Vec::new();
+    for (k, f) in [tight, wide].into_iter().enumerate() {
+        let k = k as u32;
+        tracks.extend((0..3).map(|i| masked_track(3 * k + i, 2 + 3 * k + i, 0..40, (w, h), f)));
+    }
+    let set = TrackSet::new(small_video(40, w, h), "two extents, 10 % alike", tracks);
+    let c = cluster(&set, &ClusterParams::default()).unwrap();
+    assert_eq!(c.objects.len(), 1, "{:?}", c.objects);
+    assert_eq!(c.objects[0].parts.len(), 2);
+    let at_20 = cluster(
+        &set,
+        &ClusterParams {
+            nested_min_same: 0.2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(at_20.objects.len(), 2, "{:?}", at_20.objects);
 }
 
 #[test]

@@ -102,16 +102,22 @@ pub struct ClusterParams {
     pub duplicate_share: f64,
     /// Two kept groups whose consensus boxes nest (the smaller at least [`NESTED_COVER`] inside
     /// the larger) in at least this share of the frames where both have boxes, and that share
-    /// a step-3a cluster in at least [`NESTED_MIN_SAME`] of them, are also merged (at least
+    /// a step-3a cluster in at least `nested_min_same` of them, are also merged (at least
     /// 20 shared frames). One object tracked at two extents (a wheel assembly with and without
     /// its wheels, a part with the fingers that hold it) falls into two step-3a clusters in
     /// most frames, so the shared-cluster test above does not join it. A tracker spread from its
     /// object over a neighbour nests the neighbour's box as well, but never matches it, which
     /// is what the second condition tells apart. Half, not 0.6: sort/1's wheel assembly at two
-    /// extents nested in 55 % of its frames (and shared a cluster in 21 %); it is the only pair
-    /// of groups in the 14 synth scenes that passes the second condition and nests in 50–60 %
-    /// of its frames (the next below nests in 46 %). Above 1 never merges.
+    /// extents nested in 55 % of its frames (and shared a cluster in 21 %), distractors/1's
+    /// part with and without the fingers in 50 % (17 %). Above 1 never merges.
     pub nested_share: f64,
+    /// See [`ClusterParams::nested_share`]. An object at two extents sometimes has both at one
+    /// (IoU > 0.6), while a tracker spread over its neighbour nests that neighbour's box but
+    /// never matches it: on the 14 synth scenes sort/2's spread pair shares a cluster in none of
+    /// its frames, the pairs known to be one object in 10–97 % (distractors/0: 10 %,
+    /// distractors/1: 17 %), so the bar sits at 5 %, not at the 20 % it had, which left those
+    /// two split.
+    pub nested_min_same: f64,
     /// Step 3d: a hand's seeds that joined no object (noise or small groups), at most this many
     /// frames apart, with no kept seed of that hand within [`ClusterParams::unclaimed_margin`]
     /// frames, and spanning as many seed frames as a group needs, are one object. A tracker is
@@ -143,6 +149,7 @@ impl Default for ClusterParams {
             max_hand_follow: 0.5,
             duplicate_share: 0.5,
             nested_share: 0.5,
+            nested_min_same: 0.05,
             unclaimed_gap: 3,
             unclaimed_margin: 5,
         }
@@ -167,6 +174,7 @@ impl ClusterParams {
             &[
                 ("min_group_fraction", self.min_group_fraction),
                 ("max_hand_follow", self.max_hand_follow),
+                ("nested_min_same", self.nested_min_same),
             ],
         )?;
         ensure!(
@@ -568,10 +576,6 @@ const MIN_NESTED_FRAMES: usize = 20;
 
 /// Share of the smaller box that must lie inside the larger for two boxes to nest.
 pub const NESTED_COVER: f32 = 0.8;
-/// Nesting joins two groups only if they also share a step-3a cluster in at least this share
-/// of their frames: an object at two extents sometimes has both at one (IoU > 0.6), while a
-/// tracker spread over its neighbour nests that neighbour's box but never matches it.
-pub const NESTED_MIN_SAME: f64 = 0.2;
 
 /// Joins groups that claim the same step-3a cluster in at least `duplicate_share` of their
 /// shared frames, or whose consensus boxes nest in at least `nested_share` of them (see
@@ -619,7 +623,7 @@ fn merge_duplicates(
                 && (same as f64 >= share * both as f64
                     || (both >= MIN_NESTED_FRAMES
                         && nested as f64 >= nested_share * both as f64
-                        && same as f64 >= NESTED_MIN_SAME * both as f64));
+                        && same as f64 >= params.nested_min_same * both as f64));
             if join {
                 let (ra, rb) = (find(&mut root, a), find(&mut root, b));
                 root[ra.max(rb)] = ra.min(rb);
