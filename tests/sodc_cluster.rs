@@ -433,9 +433,6 @@ fn a_group_of_trackers_lost_early_joins_its_object_and_keeps_its_frames() {
 
 #[test]
 fn one_object_tracked_at_two_extents_is_one_object_but_a_spread_tracker_is_not_merged() {
-    let (w, h) = (320u32, 240u32);
-    let with_mask =
-        |id: u32, seed: u32, f: fn(u32) -> BBox| masked_track(id, seed, 0..40, (w, h), f);
     // Object A's outline, and the same object with the fingers that hold it: every 4th frame
     // the two agree (IoU > 0.6, one step-3a cluster), otherwise the wide box holds the tight one
     // at IoU 0.5.
@@ -452,12 +449,7 @@ fn one_object_tracked_at_two_extents_is_one_object_but_a_spread_tracker_is_not_m
     let b: fn(u32) -> BBox = |_| BBox::new(200.0, 120.0, 240.0, 180.0);
     let c: fn(u32) -> BBox = |_| BBox::new(240.0, 120.0, 280.0, 180.0);
     let spread: fn(u32) -> BBox = |_| BBox::new(200.0, 120.0, 280.0, 180.0);
-    let mut tracks: Vec<Track> = Vec::new();
-    for (k, f) in [tight, wide, b, c, spread].into_iter().enumerate() {
-        let k = k as u32;
-        tracks.extend((0..3).map(|i| with_mask(3 * k + i, 2 + 3 * k + i, f)));
-    }
-    let set = TrackSet::new(small_video(40, w, h), "two extents", tracks);
+    let set = three_trackers_each(&[tight, wide, b, c, spread], "two extents");
     let apart = cluster(
         &set,
         &ClusterParams {
@@ -484,12 +476,33 @@ fn one_object_tracked_at_two_extents_is_one_object_but_a_spread_tracker_is_not_m
     );
 }
 
+/// A 40-frame 320×240 set with three trackers (seeds at consecutive frames from 2) on each of
+/// `boxes`, whose masks fill the boxes over the whole video.
+fn three_trackers_each(boxes: &[fn(u32) -> BBox], name: &str) -> TrackSet {
+    let (w, h) = (320u32, 240u32);
+    let mut tracks: Vec<Track> = Vec::new();
+    for (k, &f) in boxes.iter().enumerate() {
+        let k = k as u32;
+        tracks.extend((0..3).map(|i| masked_track(3 * k + i, 2 + 3 * k + i, 0..40, (w, h), f)));
+    }
+    TrackSet::new(small_video(40, w, h), name, tracks)
+}
+
+/// `set`'s two groups are one object of two parts (six units) with the defaults, and two objects
+/// with `other`.
+fn one_object_of_two_parts_but_two_at(set: &TrackSet, other: ClusterParams) {
+    let c = cluster(set, &ClusterParams::default()).unwrap();
+    assert_eq!(c.objects.len(), 1, "{:?}", c.objects);
+    assert_eq!((c.objects[0].units.len(), c.objects[0].parts.len()), (6, 2));
+    let apart = cluster(set, &other).unwrap();
+    assert_eq!(apart.objects.len(), 2, "{:?}", apart.objects);
+}
+
 /// The nesting bar is half the shared frames: sort/1's wheel assembly at two extents nested
 /// in 55 % of its 29 shared frames and shared a step-3a cluster in 21 %, so at 60 % its second
 /// group stayed an object of its own (split).
 #[test]
 fn two_extents_that_nest_in_just_over_half_their_frames_are_one_object() {
-    let (w, h) = (320u32, 240u32);
     let tight: fn(u32) -> BBox = |_| BBox::new(40.0, 40.0, 100.0, 100.0);
     // Agrees with the tight box in 10 of 40 frames, holds it in 12 more, and elsewhere has
     // drifted right so that only a sixth of the tight box is inside: nested in 22 of 40 (55 %).
@@ -499,24 +512,13 @@ fn two_extents_that_nest_in_just_over_half_their_frames_are_one_object() {
         2 if t < 8 => BBox::new(40.0, 40.0, 160.0, 100.0),
         _ => BBox::new(90.0, 40.0, 190.0, 100.0),
     };
-    let mut tracks: Vec<Track> = Vec::new();
-    for (k, f) in [tight, wide].into_iter().enumerate() {
-        let k = k as u32;
-        tracks.extend((0..3).map(|i| masked_track(3 * k + i, 2 + 3 * k + i, 0..40, (w, h), f)));
-    }
-    let set = TrackSet::new(small_video(40, w, h), "two extents, 55 % nested", tracks);
-    let c = cluster(&set, &ClusterParams::default()).unwrap();
-    assert_eq!(c.objects.len(), 1, "{:?}", c.objects);
-    assert_eq!((c.objects[0].units.len(), c.objects[0].parts.len()), (6, 2));
-    let at_60 = cluster(
-        &set,
-        &ClusterParams {
+    one_object_of_two_parts_but_two_at(
+        &three_trackers_each(&[tight, wide], "two extents, 55 % nested"),
+        ClusterParams {
             nested_share: 0.6,
             ..Default::default()
         },
-    )
-    .unwrap();
-    assert_eq!(at_60.objects.len(), 2, "{:?}", at_60.objects);
+    );
 }
 
 /// The shared-cluster bar of the nested merge is 5 % of the shared frames: distractors/0's and
@@ -524,7 +526,6 @@ fn two_extents_that_nest_in_just_over_half_their_frames_are_one_object() {
 /// each stayed split. A spread tracker, which never matches, stays apart (test above).
 #[test]
 fn two_extents_that_agree_in_a_tenth_of_their_frames_are_one_object() {
-    let (w, h) = (320u32, 240u32);
     let tight: fn(u32) -> BBox = |_| BBox::new(40.0, 40.0, 100.0, 100.0);
     // Agrees with the tight box in frames 0, 13, 26 and 39, and holds it at IoU 0.5 elsewhere.
     let wide: fn(u32) -> BBox = |t| {
@@ -534,24 +535,13 @@ fn two_extents_that_agree_in_a_tenth_of_their_frames_are_one_object() {
             BBox::new(40.0, 40.0, 160.0, 100.0)
         }
     };
-    let mut tracks: Vec<Track> = Vec::new();
-    for (k, f) in [tight, wide].into_iter().enumerate() {
-        let k = k as u32;
-        tracks.extend((0..3).map(|i| masked_track(3 * k + i, 2 + 3 * k + i, 0..40, (w, h), f)));
-    }
-    let set = TrackSet::new(small_video(40, w, h), "two extents, 10 % alike", tracks);
-    let c = cluster(&set, &ClusterParams::default()).unwrap();
-    assert_eq!(c.objects.len(), 1, "{:?}", c.objects);
-    assert_eq!(c.objects[0].parts.len(), 2);
-    let at_20 = cluster(
-        &set,
-        &ClusterParams {
+    one_object_of_two_parts_but_two_at(
+        &three_trackers_each(&[tight, wide], "two extents, 10 % alike"),
+        ClusterParams {
             nested_min_same: 0.2,
             ..Default::default()
         },
-    )
-    .unwrap();
-    assert_eq!(at_20.objects.len(), 2, "{:?}", at_20.objects);
+    );
 }
 
 #[test]

@@ -281,6 +281,19 @@ pub(crate) fn object_of_units(objects: &[ObjectGroup], num_units: usize) -> Vec<
     of
 }
 
+/// Per track (of `num_tracks`): the unit whose `tracks` hold it, if any.
+fn unit_of_tracks(units: &[Unit], num_tracks: usize) -> Vec<Option<u32>> {
+    let mut of = vec![None; num_tracks];
+    for (u, unit) in units.iter().enumerate() {
+        for &t in &unit.tracks {
+            if let Some(x) = of.get_mut(t as usize) {
+                *x = Some(u as u32);
+            }
+        }
+    }
+    of
+}
+
 impl Clustering {
     /// Per unit: the object it joined, if any.
     pub fn object_of_unit(&self) -> Vec<Option<u32>> {
@@ -289,15 +302,7 @@ impl Clustering {
 
     /// Per track of a set of `num_tracks`: the unit it belongs to, if any.
     pub fn unit_of_track(&self, num_tracks: usize) -> Vec<Option<u32>> {
-        let mut of = vec![None; num_tracks];
-        for (u, unit) in self.units.iter().enumerate() {
-            for &t in &unit.tracks {
-                if let Some(x) = of.get_mut(t as usize) {
-                    *x = Some(u as u32);
-                }
-            }
-        }
-        of
+        unit_of_tracks(&self.units, num_tracks)
     }
 
     /// Step 3a label of `track` in `frame`, if it has a box there.
@@ -832,12 +837,8 @@ fn cluster_track_bits(
     units: &[Unit],
     num_tracks: usize,
 ) -> (Vec<u64>, Vec<usize>, usize) {
-    let mut unit_of_track = vec![0u32; num_tracks];
-    for (u, unit) in units.iter().enumerate() {
-        for &t in &unit.tracks {
-            unit_of_track[t as usize] = u as u32;
-        }
-    }
+    // Every track is in a unit ([`make_units`]).
+    let unit_of_track = unit_of_tracks(units, num_tracks);
     // Global element id = offset of the frame + label.
     let mut offsets = Vec::with_capacity(frame_labels.len());
     let mut total = 0usize;
@@ -856,7 +857,10 @@ fn cluster_track_bits(
         // A joined unit may have two boxes in its seed frame; count its noise there once.
         let mut noisy_units: Vec<u32> = Vec::new();
         for &(t, l) in fl {
-            let u = unit_of_track[t as usize] as usize;
+            let Some(u) = unit_of_track.get(t as usize).copied().flatten() else {
+                continue;
+            };
+            let u = u as usize;
             if l == NOISE {
                 noisy_units.push(u as u32);
             } else {
