@@ -340,32 +340,6 @@ fn changed(a: &[u8], b: &[u8], limit: u32) -> bool {
         > limit
 }
 
-/// Per pixel of a `w`×`h` crop, whether it is unchanged between `a` and `b` with at least
-/// [`MIN_SAME_NEIGHBOURS`] of its 8 neighbours. Where a neighbour was taken off the table, a few
-/// table pixels match its old colours by chance; as specks they would stretch a restored box to
-/// where the neighbour was. A part two pixels wide keeps 5 of 8.
-fn unchanged_with_neighbours(a: &[u8], b: &[u8], w: usize, h: usize, limit: u32) -> Vec<bool> {
-    let same: Vec<bool> = a
-        .chunks_exact(3)
-        .zip(b.chunks_exact(3))
-        .map(|(u, v)| !changed(u, v, limit))
-        .collect();
-    (0..w * h)
-        .map(|k| {
-            let (x, y) = (k % w, k / w);
-            let mut s = 0;
-            for yy in y.saturating_sub(1)..(y + 2).min(h) {
-                for xx in x.saturating_sub(1)..(x + 2).min(w) {
-                    s += same[yy * w + xx] as usize;
-                }
-            }
-            same[k] && s > MIN_SAME_NEIGHBOURS
-        })
-        .collect()
-}
-
-const MIN_SAME_NEIGHBOURS: usize = 3;
-
 /// Clears the pieces of `m` (set pixels inside `region`, binned into `cell`×`cell` cells that
 /// join when they touch) that have no cell overlapping `b`.
 fn keep_pieces_touching(m: &mut Mask, (x0, y0, x1, y1): PixelBox, cell: u32, b: &BBox) {
@@ -856,38 +830,13 @@ where
         put_down_footprints: anchors.len() - lifts,
         ..Default::default()
     };
-    // Where each reference's still run began (a reference before its gap) or ended (after it),
-    // at most `lift_search` frames away: a pixel of its mask that differs between there and the reference's own frame was not the
-    // resting object. The trackers spread an object over a neighbour resting beside it, and
-    // when the neighbour is taken the spread box stays, still, on the empty place; unchecked,
-    // that place would be copied into the gap as part of the object.
-    let series = series_of(items);
-    let position: HashMap<usize, (usize, usize)> = series
-        .iter()
-        .enumerate()
-        .flat_map(|(s, ids)| ids.iter().enumerate().map(move |(k, &i)| (i, (s, k))))
-        .collect();
-    let run_end = |r: usize, gap_frame: u32| -> Option<u32> {
-        if anchors.contains(&r) {
-            return None;
-        }
-        let &(s, k) = position.get(&r)?;
-        let dir = if items[r].frame < gap_frame { -1 } else { 1 };
-        let d = steady(items, &series[s], k, dir, p.lift_search as usize, p);
-        (d > 0).then(|| (items[r].frame as i64 + dir as i64 * d as i64) as u32)
-    };
     // Which reference boxes to cut from which frame.
     let mut cuts: BTreeMap<u32, BTreeMap<usize, PixelBox>> = BTreeMap::new();
-    let mut origins: HashMap<(u32, usize), u32> = HashMap::new();
     for g in &gaps {
         for &r in &g.refs {
             let b = pixel_box(&items[r].bbox, width, height);
             cuts.entry(g.frame).or_default().insert(r, b);
             cuts.entry(items[r].frame).or_default().insert(r, b);
-            if let Some(o) = run_end(r, g.frame) {
-                cuts.entry(o).or_default().insert(r, b);
-                origins.insert((g.frame, r), o);
-            }
         }
     }
     let crops = if gaps.is_empty() {
@@ -909,14 +858,6 @@ where
             let (Some(now), Some(then)) = (crops.get(&(g.frame, r)), crops.get(&(rf, r))) else {
                 anyhow::bail!("step 4c: frame {} or {rf} was not read", g.frame);
             };
-            let origin = match origins.get(&(g.frame, r)) {
-                Some(o) => Some(
-                    crops
-                        .get(&(*o, r))
-                        .with_context(|| format!("step 4c: frame {o} was not read"))?,
-                ),
-                None => None,
-            };
             let m = match masks.get(&r) {
                 Some(m) => m,
                 None => {
@@ -925,18 +866,17 @@ where
                     masks.entry(r).or_insert(m)
                 }
             };
-            let (x0, y0, x1, y1) = pixel_box(&items[r].bbox, width, height);
+            let (x0, y0, x1, _) = pixel_box(&items[r].bbox, width, height);
             let bw = (x1 - x0) as usize;
-            let same_px = unchanged_with_neighbours(now, then, bw, (y1 - y0) as usize, limit);
             let mut kept = Mask::new(width, height);
             let (mut total, mut same) = (0u64, 0u64);
-            for (k, b) in then.chunks_exact(3).enumerate() {
+            for (k, (a, b)) in now.chunks_exact(3).zip(then.chunks_exact(3)).enumerate() {
                 let (x, y) = (x0 + (k % bw) as u32, y0 + (k / bw) as u32);
-                if !m.get(x, y) || origin.is_some_and(|o| changed(&o[3 * k..3 * k + 3], b, limit)) {
+                if !m.get(x, y) {
                     continue;
                 }
                 total += 1;
-                if same_px[k] {
+                if !changed(a, b, limit) {
                     same += 1;
                     kept.set(x, y, true);
                 }
@@ -1087,17 +1027,6 @@ mod tests {
     }
 
     fn run_with(items: &mut Vec<DatasetItem>, frames: &[RgbImage], p: &HoldParams) -> HoldStats {
-        run_with_gap(items, frames, p, 0.02)
-    }
-
-    /// `piece_gap` as a share of the frame's side: 0.02 is a cell of 1 px in these 64×48
-    /// frames, and 13 px in a 640×480 video.
-    fn run_with_gap(
-        items: &mut Vec<DatasetItem>,
-        frames: &[RgbImage],
-        p: &HoldParams,
-        piece_gap: f64,
-    ) -> HoldStats {
         let mut stats = vec![ObjectFrameStats {
             label: 0,
             items: items.len() as u32,
@@ -1109,7 +1038,7 @@ mod tests {
             Some(&mut stats),
             frames.len() as u32,
             (W, H),
-            piece_gap,
+            0.02,
             0.7,
             |need| Ok(stream(frames, need)),
             p,
@@ -1214,60 +1143,6 @@ mod tests {
         );
         assert_eq!((st.shrunk, st.restored), (0, 0));
         assert_eq!(items, before);
-    }
-
-    /// The object (red, x 20–36) with a neighbour beside it (green, x 36–46) until frame
-    /// `taken`; from then on the table shows there. Every fifth neighbour pixel in each
-    /// direction has the table's colour, as a few always match by chance.
-    fn beside(f: u32, taken: u32) -> RgbImage {
-        RgbImage::from_fn(W, H, |x, y| {
-            let table = Rgb([90, 90, 90 + (x % 7) as u8]);
-            if (20..36).contains(&x) && (16..28).contains(&y) {
-                Rgb([200, 30, 30])
-            } else if f < taken && (36..46).contains(&x) && (16..28).contains(&y) {
-                if x % 5 == 0 && y % 5 == 0 {
-                    table
-                } else {
-                    Rgb([40, 190, 60])
-                }
-            } else {
-                table
-            }
-        })
-    }
-
-    #[test]
-    fn a_neighbour_taken_from_beside_a_still_object_is_not_copied_into_its_items() {
-        // The trackers spread the object over its neighbour (boxes x 20–46), then keep the
-        // object alone (x 20–36) from frame 8: its items look shrunk against the spread ones.
-        let spread = [20.0, 16.0, 46.0, 28.0];
-        let whole = BBox::new(OBJ[0], OBJ[1], OBJ[2], OBJ[3]);
-        // (a) The spread boxes last past the neighbour's leaving (frame 6) to frame 7, so the
-        // reference shows the empty place, which then matches every later frame. Its own run
-        // began with the neighbour there: those pixels were never the resting object.
-        let frames: Vec<RgbImage> = (0..11).map(|f| beside(f, 6)).collect();
-        let mut items: Vec<DatasetItem> = (0..8)
-            .map(|f| item(f, spread))
-            .chain((8..11).map(|f| item(f, OBJ)))
-            .collect();
-        let st = run(&mut items, &frames);
-        assert_eq!(st.shrunk, 3);
-        for it in items.iter().filter(|i| i.frame >= 8) {
-            assert_eq!(it.bbox, whole, "frame {}", it.frame);
-        }
-        // (b) The spread boxes end before the neighbour leaves: the reference has it, and only
-        // its table-coloured specks are unchanged later. Gap frames 6–7 get the object alone.
-        // Pieces join across 6-px cells here, as they do across 13 px in a 640×480 video, so
-        // the specks would join the object but for their lack of unchanged neighbours.
-        let mut items: Vec<DatasetItem> = (0..6)
-            .map(|f| item(f, spread))
-            .chain((8..11).map(|f| item(f, OBJ)))
-            .collect();
-        let st = run_with_gap(&mut items, &frames, &HoldParams::default(), 0.1);
-        assert_eq!(st.held, 2);
-        for it in items.iter().filter(|i| i.frame >= 6) {
-            assert_eq!(it.bbox, whole, "frame {}", it.frame);
-        }
     }
 
     #[test]
