@@ -269,7 +269,7 @@ pub struct StageTimings {
 }
 
 /// Per unit (of `num_units`): the object whose `units` hold it, if any.
-pub(crate) fn object_of_units(objects: &[ObjectGroup], num_units: usize) -> Vec<Option<u32>> {
+fn object_of_units(objects: &[ObjectGroup], num_units: usize) -> Vec<Option<u32>> {
     let mut of = vec![None; num_units];
     for o in objects {
         for &u in &o.units {
