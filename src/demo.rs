@@ -6,6 +6,8 @@
 //! dataset (oracle seeds, real tracker, clustering) and score it against the ground truth; then
 //! train the detector (MOD) on that dataset — and, as the reference the paper compares with, on
 //! the demonstration's exact ground truth ("supervised MOD") — and score both on the test scenes.
+//! Both detectors also train on frames of synthesised workspace scenes (the test scenes' kind of
+//! tables and clutter, none of the objects) as negatives, unless `--workspace-scenes 0`.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -43,6 +45,11 @@ pub struct DemoArgs {
     /// Number of hand-free test scenes.
     #[arg(long, default_value_t = 3)]
     pub test_scenes: usize,
+    /// Workspace scenes (test-scene-like views of tables and clutter without the objects, 3
+    /// frames each) whose frames both detectors train on as negatives; 0 trains on the
+    /// demonstration alone, the paper's protocol.
+    #[arg(long, default_value_t = 16)]
+    pub workspace_scenes: usize,
     /// Skip the SODC stage (tracking takes a minute or two); also skips training on its dataset.
     #[arg(long)]
     pub skip_sodc: bool,
@@ -75,6 +82,9 @@ pub struct DemoSummary {
     pub manipulated_objects: usize,
     pub test_scenes: usize,
     pub test_images: usize,
+    /// Workspace scenes whose frames the detectors trained on as negatives (0: none).
+    pub workspace_scenes: usize,
+    pub workspace_frames: usize,
     pub test_annotations: usize,
     pub oracle: EvalScores,
     pub sodc: Option<SodcScores>,
@@ -137,7 +147,9 @@ impl TrainingRepeats {
 pub struct DetectorScores {
     pub trained_on: String,
     pub model_dir: String,
+    /// Images trained on (validation excluded), negatives included.
     pub train_images: usize,
+    pub negative_images: usize,
     pub epochs: usize,
     pub best_epoch: Option<usize>,
     pub feature_seconds: f64,
@@ -211,10 +223,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
         .flatten()
     {
         println!(
-            "detector trained on {} ({} images, {} epochs, {:.0} s): on {} test images mAP {:.3}, \
-             mAP@.5 {:.3}, mAR@100 {:.3}, F1 {:.3}; {:.1} ms per frame",
+            "detector trained on {} ({} images, {} of them negatives, {} epochs, {:.0} s): on {} \
+             test images mAP {:.3}, mAP@.5 {:.3}, mAR@100 {:.3}, F1 {:.3}; {:.1} ms per frame",
             d.trained_on,
             d.train_images,
+            d.negative_images,
             d.epochs,
             d.feature_seconds + d.train_seconds,
             summary.test_images,
@@ -283,6 +296,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
     Ok(())
 }
 
+/// Frames per workspace scene: its camera pans slowly, so more scenes of fewer frames show more
+/// tables and clutter for the same training cost.
+const WORKSPACE_FRAMES: usize = 3;
+
 pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
     let out = &a.out;
     let data = out.join("data");
@@ -317,9 +334,29 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
         height: None,
         fps: None,
         sheets: Some(sheets.clone()),
+        workspace: false,
     };
     let set = synth::write_test_set(&tcfg, &test_dir)?;
     timed("synthesise test scenes", t);
+
+    // 2b. The workspace the detector will work in, without the objects: negatives for training.
+    // Its seeds are its own, so it never shows a test scene.
+    let workspace_dir = data.join("workspace");
+    let workspace = if a.workspace_scenes > 0 {
+        let t = Instant::now();
+        let wcfg = TestConfig {
+            count: a.workspace_scenes,
+            frames: WORKSPACE_FRAMES,
+            sheets: Some(out.join("workspace_sheets")),
+            workspace: true,
+            ..tcfg.clone()
+        };
+        synth::write_test_set(&wcfg, &workspace_dir)?;
+        timed("synthesise workspace scenes", t);
+        Some(workspace_dir.as_path())
+    } else {
+        None
+    };
 
     // 3. Oracle detector → eval: must be perfect.
     let t = Instant::now();
@@ -406,7 +443,8 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
                 (dir.clone(), dir.join("sheet.png"))
             };
             let (scores, file) = train_and_score(
-                what, dataset, &model_dir, &backbone, &opts, &test, &test_gt, classes, &sheet,
+                what, dataset, workspace, &model_dir, &backbone, &opts, &test, &test_gt, classes,
+                &sheet,
             )?;
             if k == 0 {
                 sheets_mod.push((file, format!("detector trained on {what}")));
@@ -467,6 +505,12 @@ pub fn run_demo(a: &DemoArgs) -> Result<DemoSummary> {
         test_scenes: set.scenes.len(),
         test_images: test_gt.images.len(),
         test_annotations: test_gt.annotations.len(),
+        workspace_scenes: a.workspace_scenes,
+        workspace_frames: if workspace.is_some() {
+            a.workspace_scenes * WORKSPACE_FRAMES
+        } else {
+            0
+        },
         oracle: EvalScores::from(&res),
         sodc,
         mod_sodc,
@@ -528,6 +572,7 @@ impl TestImages {
 fn train_and_score(
     what: &str,
     dataset: &Path,
+    negatives: Option<&Path>,
     model_dir: &Path,
     backbone: &Arc<EffNetBackbone>,
     opts: &TrainOptions,
@@ -536,10 +581,15 @@ fn train_and_score(
     classes: &[(i64, i64)],
     sheet: &Path,
 ) -> Result<(DetectorScores, String)> {
-    let ds = Dataset::load(dataset).with_context(|| format!("loading {}", dataset.display()))?;
+    let mut ds =
+        Dataset::load(dataset).with_context(|| format!("loading {}", dataset.display()))?;
+    if let Some(n) = negatives {
+        ds.add_negatives(n, 1)?;
+    }
     tracing::info!(
-        "training the detector on {what} ({} images)",
-        ds.items.len()
+        "training the detector on {what} ({} images, {} of them negatives)",
+        ds.items.len(),
+        ds.negatives
     );
     let stop = AtomicBool::new(false);
     let report = train(&ds, backbone.as_ref(), opts, model_dir, &stop)?;
@@ -587,7 +637,8 @@ fn train_and_score(
     let scores = DetectorScores {
         trained_on: what.to_string(),
         model_dir: model_dir.display().to_string(),
-        train_images: ds.items.len(),
+        train_images: report.best.dataset.train_images,
+        negative_images: ds.negatives,
         epochs: opts.epochs,
         best_epoch: m.best_epoch,
         feature_seconds: report.feature_seconds,
@@ -665,6 +716,19 @@ fn write_report(
         }
     }
 
+    if s.workspace_scenes > 0 {
+        p.h2("Workspace scenes (negatives for training: tables and clutter, none of the objects)");
+        for i in 0..s.workspace_scenes.min(2) {
+            let name = format!("scene_{i:03}.png");
+            if out.join("workspace_sheets").join(&name).exists() {
+                p.img(
+                    &format!("workspace_sheets/{name}"),
+                    &format!("workspace scene {i} (of {})", s.workspace_scenes),
+                );
+            }
+        }
+    }
+
     p.h2("Oracle detector (self-check of the metric plumbing: must be 1.0)");
     let o = &s.oracle;
     p.table(&[
@@ -727,15 +791,26 @@ fn write_report(
 
     if s.mod_supervised.is_some() || s.mod_sodc.is_some() {
         p.h2("Detector (MOD) on the test scenes");
-        p.note(
-            "Each detector is trained on the demonstration only and scored with `showtell eval` \
-             on the hand-free test scenes. The SODC-trained detector's classes are scored as the \
-             test object they were matched to in the dataset evaluation above; detections of \
-             unmatched classes are dropped (counted in the table).",
-        );
+        let trained_on = if s.workspace_frames > 0 {
+            format!(
+                "Each detector is trained on the demonstration plus {} frames of {} workspace \
+                 scenes as negatives (below; `--workspace-scenes 0` trains on the demonstration \
+                 alone, the paper's protocol), and scored",
+                s.workspace_frames, s.workspace_scenes
+            )
+        } else {
+            "Each detector is trained on the demonstration only (the paper's protocol) and scored"
+                .to_string()
+        };
+        p.note(&format!(
+            "{trained_on} with `showtell eval` on the hand-free test scenes. The SODC-trained \
+             detector's classes are scored as the test object they were matched to in the \
+             dataset evaluation above; detections of unmatched classes are dropped (counted in \
+             the table)."
+        ));
         let mut rows = vec![row([
             "trained on",
-            "images",
+            "train images (negatives)",
             "epochs (best)",
             "train s",
             "classes matched",
@@ -752,7 +827,7 @@ fn write_report(
         for d in [&s.mod_supervised, &s.mod_sodc].into_iter().flatten() {
             rows.push(vec![
                 d.trained_on.clone(),
-                d.train_images.to_string(),
+                format!("{} ({})", d.train_images, d.negative_images),
                 format!(
                     "{} ({})",
                     d.epochs,

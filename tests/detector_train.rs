@@ -16,7 +16,7 @@ use showtell::detector::backbone::{
     BackboneInfo, FeatureExtractor, FeatureMaps, PooledColorFeatures,
 };
 use showtell::detector::store::{self, Manifest};
-use showtell::detector::{Dataset, Detector, TrainOptions, train::train};
+use showtell::detector::{Dataset, Detector, TrainOptions, TrainReport, train::train};
 use showtell::primitives::{BBox, Frame};
 
 /// Two objects (a red square, a blue disc) moving over a noisy green-grey table; every fifth
@@ -97,6 +97,18 @@ fn quick_options(epochs: usize) -> TrainOptions {
     }
 }
 
+/// [`quick_options`] for 8 epochs, run to the end.
+fn train_8_epochs(data: &Dataset, backbone: &dyn FeatureExtractor, out: &Path) -> TrainReport {
+    train(
+        data,
+        backbone,
+        &quick_options(8),
+        out,
+        &AtomicBool::new(false),
+    )
+    .unwrap()
+}
+
 /// pycocotools mAP@.5 and mAP@[.5:.95] of `det` on `data` (through `showtell::eval`).
 fn test_map(det: &Detector, data: &Dataset) -> (f32, f32) {
     let images = data.load_images().unwrap();
@@ -124,14 +136,7 @@ fn learns_coloured_objects_and_round_trips_the_model() {
     let test = Dataset::load(&root.path().join("test")).unwrap();
     let backbone = Arc::new(PooledColorFeatures::new());
     let out = root.path().join("model");
-    let report = train(
-        &data,
-        backbone.as_ref(),
-        &quick_options(8),
-        &out,
-        &AtomicBool::new(false),
-    )
-    .unwrap();
+    let report = train_8_epochs(&data, backbone.as_ref(), &out);
     assert!(!report.interrupted);
     let m = &report.best;
     assert_eq!(m.training.status, "complete");
@@ -168,6 +173,88 @@ fn learns_coloured_objects_and_round_trips_the_model() {
         files.len() <= 2 && files.contains(&m.weights.file),
         "{files:?}"
     );
+}
+
+/// Frames of the same table with one look-alike on it (a square of a redder pink than the red
+/// object) and none of the objects: PNG files in `dir`.
+fn make_lookalikes(dir: &Path, n: usize, seed: u64) {
+    std::fs::create_dir_all(dir).unwrap();
+    let (w, h) = (160u32, 128u32);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for f in 0..n {
+        let mut img = RgbImage::from_fn(w, h, |_, _| {
+            let v = rng.random_range(90..130u8);
+            Rgb([v, v.saturating_add(20), v])
+        });
+        let s = rng.random_range(26..44u32);
+        let (x0, y0) = (rng.random_range(0..w - s), rng.random_range(0..h - s));
+        for y in y0..y0 + s {
+            for x in x0..x0 + s {
+                img.put_pixel(x, y, Rgb([190, 30, 80]));
+            }
+        }
+        img.save(dir.join(format!("{f:05}.png"))).unwrap();
+    }
+}
+
+/// `--negatives`: frames showing a look-alike and none of the objects teach the detector that
+/// the look-alike is background, while the objects are still found.
+#[test]
+fn negatives_teach_that_a_look_alike_is_background() {
+    let root = tempfile::tempdir().unwrap();
+    make_scenes(&root.path().join("train"), 40, 1);
+    make_scenes(&root.path().join("test"), 15, 2);
+    make_lookalikes(&root.path().join("negatives"), 20, 3);
+    make_lookalikes(&root.path().join("lookalikes"), 10, 4);
+    let backbone = Arc::new(PooledColorFeatures::new());
+    let test = Dataset::load(&root.path().join("test")).unwrap();
+    let lookalikes: Vec<RgbImage> = (0..10)
+        .map(|f| {
+            image::open(root.path().join(format!("lookalikes/{f:05}.png")))
+                .unwrap()
+                .to_rgb8()
+        })
+        .collect();
+    let mut runs = Vec::new();
+    for with in [false, true] {
+        let mut data = Dataset::load(&root.path().join("train")).unwrap();
+        if with {
+            assert_eq!(
+                data.add_negatives(&root.path().join("negatives"), 1)
+                    .unwrap(),
+                20
+            );
+        }
+        let out = root.path().join(format!("model_{with}"));
+        let report = train_8_epochs(&data, backbone.as_ref(), &out);
+        let m = &report.best.dataset;
+        assert_eq!(m.negatives.len(), with as usize, "{m:?}");
+        // Negatives train and never validate: the validation part is the same in both runs.
+        assert_eq!(m.val_images, 8, "{m:?}");
+        assert_eq!(m.train_images, 32 + 20 * with as usize, "{m:?}");
+        let det = Detector::load(&out, backbone.clone()).unwrap();
+        let worst = lookalikes
+            .iter()
+            .flat_map(|img| det.detect(&Frame::new(0, 0.0, img.clone())).unwrap())
+            .map(|d| d.score)
+            .fold(0f32, f32::max);
+        let (ap50, _) = test_map(&det, &test);
+        eprintln!(
+            "negatives {with}: best score on a look-alike {worst:.3}, held-out mAP@.5 {ap50:.3}"
+        );
+        runs.push((worst, ap50));
+    }
+    let ((fooled, _), (kept, ap50)) = (runs[0], runs[1]);
+    assert!(
+        fooled >= 0.5,
+        "without negatives the look-alike scores only {fooled}"
+    );
+    // Measured: 0.694 without, 0.380 with (held-out mAP@.5 0.653 → 0.748).
+    assert!(
+        kept < 0.5 && kept < fooled - 0.2,
+        "with negatives the look-alike still scores {kept} (without: {fooled})"
+    );
+    assert!(ap50 >= 0.6, "with negatives, held-out mAP@.5 {ap50}");
 }
 
 #[test]

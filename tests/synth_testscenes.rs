@@ -32,6 +32,7 @@ fn test_scenes_reuse_designs_and_ids() {
         height: None,
         fps: None,
         sheets: None,
+        workspace: false,
     };
     let set: TestSet = write_test_set(&tc, &out).unwrap();
     assert_eq!(set.scenes.len(), 4);
@@ -111,6 +112,82 @@ fn test_scenes_reuse_designs_and_ids() {
     );
 }
 
+/// Workspace scenes: test-scene-like (a panning camera, distractors, no hands) but without any
+/// of the demonstration's objects, so their COCO file annotates nothing; and from their own seed
+/// stream, so even with the test set's seed they show other tables.
+#[test]
+fn workspace_scenes_show_clutter_but_none_of_the_objects() {
+    let dir = tempfile::tempdir().unwrap();
+    let demo_dir = dir.path().join("demo");
+    let cfg = DemoConfig {
+        seed: 4,
+        preset: Preset::Sort,
+        width: 192,
+        height: 144,
+        fps: 10.0,
+        seconds: 7.0,
+        objects: Some(3),
+        format: FrameFormat::Mp4,
+        effects: true,
+    };
+    write_demo(&cfg, &demo_dir, None).unwrap();
+    let tc = TestConfig {
+        demo: demo_dir.clone(),
+        count: 6,
+        seed: Some(11),
+        frames: 3,
+        format: FrameFormat::Png,
+        width: None,
+        height: None,
+        fps: None,
+        sheets: None,
+        workspace: true,
+    };
+    let (ws, test) = (dir.path().join("ws"), dir.path().join("test"));
+    let set = write_test_set(&tc, &ws).unwrap();
+    write_test_set(
+        &TestConfig {
+            workspace: false,
+            ..tc.clone()
+        },
+        &test,
+    )
+    .unwrap();
+    let coco: CocoGt = showtell::util::read_json(&ws.join("coco_gt.json")).unwrap();
+    assert_eq!(coco.images.len(), 18);
+    assert!(coco.annotations.is_empty(), "{:?}", coco.annotations);
+    let mut distractors = 0;
+    for s in &set.scenes {
+        let gt = GroundTruth::load(&ws.join(s).join("gt.json")).unwrap();
+        assert_eq!(gt.kind, SceneKind::Workspace);
+        for f in &gt.frames {
+            assert!(f.hands.is_empty());
+            for o in &f.objects {
+                let role = gt.objects[o.id as usize].role;
+                assert!(
+                    role != Role::Manipulated || o.area == 0,
+                    "{s}: object {} shows {} px",
+                    o.id,
+                    o.area
+                );
+                assert_ne!(role, Role::Untouched, "{s}");
+            }
+        }
+        distractors += gt
+            .objects
+            .iter()
+            .filter(|o| o.role == Role::Distractor)
+            .count();
+        let frame = |root: &std::path::Path| std::fs::read(root.join(s).join("frames/00000.png"));
+        assert_ne!(frame(&ws).unwrap(), frame(&test).unwrap(), "{s}");
+    }
+    // 1–4 free distractors per scene plus the would-be occluders of 3 objects.
+    assert!(
+        distractors >= 6 * 2,
+        "{distractors} distractors in 6 scenes"
+    );
+}
+
 #[test]
 fn test_of_needs_a_demonstration() {
     let dir = tempfile::tempdir().unwrap();
@@ -124,6 +201,7 @@ fn test_of_needs_a_demonstration() {
         height: None,
         fps: None,
         sheets: None,
+        workspace: false,
     };
     let e = write_test_set(&tc, &dir.path().join("out")).err().unwrap();
     assert!(format!("{e:#}").contains("gt.json"), "{e:#}");

@@ -24,6 +24,15 @@ pub struct TrainArgs {
     /// Model directory to write (model.json, weights, last.json).
     #[arg(long)]
     pub out: PathBuf,
+    /// Frames of the place the detector will work in, with none of the objects (a video, a
+    /// folder of JPEG/PNG images, or a COCO dataset without annotations, such as `showtell
+    /// synth --workspace-of` writes); repeatable. Every region of them is background, and
+    /// copy-paste puts the objects onto them. Training only: validation stays on the dataset.
+    #[arg(long)]
+    pub negatives: Vec<PathBuf>,
+    /// Take every N-th frame of each --negatives source.
+    #[arg(long, default_value_t = 1)]
+    pub negatives_every: usize,
     /// The paper's fast on-robot setting: 5 epochs.
     #[arg(long)]
     pub fast: bool,
@@ -141,7 +150,11 @@ fn load_backbone(path: Option<&Path>, threads: usize) -> Result<Arc<EffNetBackbo
 }
 
 pub fn run_train(a: TrainArgs) -> Result<()> {
-    let dataset = Dataset::load(&a.dataset)?;
+    let mut dataset = Dataset::load(&a.dataset)?;
+    for p in &a.negatives {
+        let k = dataset.add_negatives(p, a.negatives_every)?;
+        tracing::info!("negatives: {k} frames of {}", p.display());
+    }
     let n_threads = threads(a.threads);
     let backbone = load_backbone(a.backbone.as_deref(), n_threads)?;
     let base = if a.fast {
@@ -188,9 +201,10 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     })
     .context("installing the Ctrl-C handler")?;
     tracing::info!(
-        "training on {} ({} images, {} classes), {} epochs, {}",
+        "training on {} ({} images, {} of them negatives, {} classes), {} epochs, {}",
         dataset.annotations_path.display(),
         dataset.items.len(),
+        dataset.negatives,
         dataset.classes.len(),
         opts.epochs,
         if opts.augment.is_some() {

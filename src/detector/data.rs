@@ -206,6 +206,24 @@ pub struct Dataset {
     pub items: Vec<Item>,
     /// The ground truth as loaded (validation is scored against it with [`crate::eval`]).
     pub gt: CocoGt,
+    /// The last `negatives` items are negatives ([`Dataset::add_negatives`]): training only,
+    /// never validation, which stays the demonstration's own held-out frames.
+    pub negatives: usize,
+    pub negative_sources: Vec<NegativeSource>,
+}
+
+/// Frames that show none of the dataset's objects, added by [`Dataset::add_negatives`]; every
+/// region of them is background in training. Recorded in the model.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NegativeSource {
+    /// As given: a video, a folder of JPEG/PNG images, or a COCO dataset without annotations.
+    pub path: String,
+    /// SHA-256 of the video or of the COCO annotation file; for a folder, of the list of its
+    /// images' names and SHA-256s.
+    pub sha256: String,
+    /// Frames taken (every `every`-th of the source's).
+    pub frames: usize,
+    pub every: usize,
 }
 
 /// Annotation file names looked for inside a dataset directory, in order.
@@ -353,7 +371,117 @@ impl Dataset {
             classes,
             items,
             gt,
+            negatives: 0,
+            negative_sources: Vec::new(),
         })
+    }
+
+    /// Append every `every`-th frame of `path` as a negative: a view of the place the detector
+    /// will work in, with none of the objects. A demonstration shows one table; without
+    /// negatives, nothing tells the detector that other tables, mugs, boxes or other
+    /// assemblies of the same kit are background. `path` is a video, a folder of JPEG/PNG
+    /// images, or a COCO dataset (directory or JSON) whose images have no annotations (what
+    /// `showtell synth --workspace-of` writes). Returns the number of frames added.
+    pub fn add_negatives(&mut self, path: &Path, every: usize) -> Result<usize> {
+        ensure!(every > 0, "--negatives-every must be at least 1");
+        let at = path.display().to_string();
+        ensure!(path.exists(), "negatives {at}: not found");
+        let is_coco = path.is_file() && path.extension().and_then(|e| e.to_str()) == Some("json")
+            || path.is_dir() && annotation_file(path).is_ok();
+        // (image, width, height) of every source frame, in order.
+        let (frames, sha256): (Vec<(ImageRef, u32, u32)>, String) = if is_coco {
+            let ann = annotation_file(path)?;
+            let gt = CocoGt::load(&ann).with_context(|| format!("negatives {at}"))?;
+            ensure!(
+                gt.annotations.is_empty(),
+                "negatives {}: has {} annotations, but negatives must show none of the objects",
+                ann.display(),
+                gt.annotations.len()
+            );
+            let root = ann.parent().unwrap_or(Path::new("."));
+            let mut images = gt.images.clone();
+            images.sort_by_key(|im| (im.frame_index.unwrap_or(usize::MAX), im.id));
+            let ann_at = ann.display().to_string();
+            let mut v = Vec::with_capacity(images.len());
+            for (i, im) in images.iter().enumerate() {
+                let (w, h) = image_size(&ann_at, i, im)?;
+                let name = im.file_name.as_deref().with_context(|| {
+                    format!("{ann_at}: images[{i}] (id {}) has no `file_name`", im.id)
+                })?;
+                v.push((ImageRef::parse(root, name)?, w, h));
+            }
+            (v, crate::util::sha256_file(&ann)?)
+        } else if path.is_dir() {
+            let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+                .with_context(|| format!("negatives {at}: listing the folder"))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.is_file()
+                        && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                            matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png")
+                        })
+                })
+                .collect();
+            files.sort();
+            let mut list = String::new();
+            let mut v = Vec::with_capacity(files.len());
+            for f in files {
+                let (w, h) = image::image_dimensions(&f)
+                    .with_context(|| format!("negatives: reading {}", f.display()))?;
+                let name = f.file_name().map(|n| n.to_string_lossy().into_owned());
+                list.push_str(&format!(
+                    "{} {}\n",
+                    name.unwrap_or_default(),
+                    crate::util::sha256_file(&f)?
+                ));
+                v.push((ImageRef::File(f), w, h));
+            }
+            (v, crate::util::sha256_bytes(list.as_bytes()))
+        } else {
+            let src = crate::video::open(path, &crate::video::SourceOptions::default())
+                .with_context(|| format!("negatives {at}: opening it as a video"))?;
+            let info = src.info();
+            let (w, h) = (info.output_width, info.output_height);
+            let v = info
+                .selected
+                .iter()
+                .map(|&index| {
+                    let video = path.to_path_buf();
+                    (ImageRef::VideoFrame { video, index }, w, h)
+                })
+                .collect();
+            (v, crate::util::sha256_file(path)?)
+        };
+        let taken: Vec<_> = frames.into_iter().step_by(every).collect();
+        ensure!(
+            !taken.is_empty(),
+            "negatives {at}: no frames (expected a video, a folder of JPEG/PNG images, or a \
+             COCO dataset)"
+        );
+        // Ids and times after the dataset's own, so neither collides with an annotated image.
+        let id0 = self.items.iter().map(|it| it.image_id).max().unwrap_or(0) + 1;
+        let t0 = self.items.last().map_or(0, |it| it.frame_index + 1);
+        let added = taken.len();
+        for (k, (image, width, height)) in taken.into_iter().enumerate() {
+            self.items.push(Item {
+                image_id: id0 + k as i64,
+                image,
+                width,
+                height,
+                frame_index: t0 + k,
+                boxes: Vec::new(),
+                labels: Vec::new(),
+                masks: Vec::new(),
+            });
+        }
+        self.negatives += added;
+        self.negative_sources.push(NegativeSource {
+            path: at,
+            sha256,
+            frames: added,
+            every,
+        });
+        Ok(added)
     }
 
     /// Parse from JSON text (for tests and in-memory datasets).
@@ -362,6 +490,16 @@ impl Dataset {
         gt.validate().context("invalid COCO ground truth")?;
         let ann = root.join("annotations.json");
         Self::from_coco(gt, root, &ann, crate::util::sha256_bytes(json.as_bytes()))
+    }
+
+    /// [`time_split`] of the dataset's own frames, with every negative in the training part:
+    /// validation scores the demonstration's held-out frames only.
+    pub fn split(&self, val_fraction: f32, segments: usize) -> Split {
+        let n = self.items.len();
+        let own = n - self.negatives.min(n);
+        let mut split = time_split(own, val_fraction, segments);
+        split.train.extend(own..n);
+        split
     }
 
     /// Decode every item's image (in item order), checking sizes against the annotation.
@@ -472,6 +610,83 @@ mod tests {
         let area = m.mask.area();
         assert!((28 * 28..=31 * 31).contains(&area), "area {area}");
         assert!(m.get(30, 20) && !m.get(10, 20) && !m.get(30, 45));
+    }
+
+    /// A folder of frames and a COCO set without annotations come in as negatives after the
+    /// dataset's own frames, with fresh ids, in training only; a COCO set that annotates
+    /// anything, an empty folder and a missing path are refused by name.
+    #[test]
+    fn negatives_train_only_and_bad_sources_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let frames = dir.path().join("ws");
+        std::fs::create_dir_all(&frames).unwrap();
+        for k in 0..5u8 {
+            RgbImage::from_pixel(12, 10, image::Rgb([k, 0, 0]))
+                .save(frames.join(format!("{k:02}.png")))
+                .unwrap();
+        }
+        std::fs::write(frames.join("notes.txt"), "not a frame").unwrap();
+        let own: Vec<String> = (0..20)
+            .map(|i| {
+                format!(
+                    r#"{{"id":{},"file_name":"f{i}.png","width":12,"height":10}}"#,
+                    100 + i
+                )
+            })
+            .collect();
+        let json = format!(
+            r#"{{"images":[{}],"annotations":[{{"id":1,"image_id":100,"category_id":0,"bbox":[1,1,5,5],"area":25}}],
+            "categories":[{{"id":0,"name":"object_0"}}]}}"#,
+            own.join(",")
+        );
+        let mut d = Dataset::from_json_str(&json, dir.path()).unwrap();
+        assert_eq!(d.split(0.25, 2), time_split(20, 0.25, 2));
+        assert_eq!(d.add_negatives(&frames, 2).unwrap(), 3);
+        assert_eq!(d.items.len(), 23);
+        assert_eq!(d.negatives, 3);
+        let ids: Vec<i64> = d.items[20..].iter().map(|it| it.image_id).collect();
+        assert_eq!(ids, vec![120, 121, 122]);
+        assert!(
+            d.items[20..]
+                .iter()
+                .all(|it| it.boxes.is_empty() && it.width == 12)
+        );
+        assert_eq!(
+            d.items[21].image,
+            ImageRef::File(frames.join("02.png")),
+            "every second frame, in name order"
+        );
+        let s = d.split(0.25, 2);
+        assert_eq!(s.val, time_split(20, 0.25, 2).val);
+        assert_eq!(&s.train[s.train.len() - 3..], &[20, 21, 22]);
+        assert_eq!(d.negative_sources[0].frames, 3);
+        assert_eq!(d.negative_sources[0].sha256.len(), 64);
+        let refs: Vec<ImageRef> = d.items[20..].iter().map(|it| it.image.clone()).collect();
+        assert_eq!(load_images(&refs).unwrap()[2].get_pixel(0, 0).0, [4, 0, 0]);
+
+        // A COCO set: images without annotations are negatives, any annotation is refused.
+        let coco = dir.path().join("ws.json");
+        let empty = r#"{"images":[{"id":0,"file_name":"ws/00.png","width":12,"height":10}],
+            "annotations":[],"categories":[{"id":0,"name":"object_0"}]}"#;
+        std::fs::write(&coco, empty).unwrap();
+        assert_eq!(d.add_negatives(&coco, 1).unwrap(), 1);
+        assert_eq!(d.negatives, 4);
+        assert_eq!(d.items[23].image, ImageRef::File(frames.join("00.png")));
+        std::fs::write(&coco, &json).unwrap();
+        let e = format!("{:#}", d.add_negatives(&coco, 1).unwrap_err());
+        assert!(e.contains("ws.json") && e.contains("1 annotations"), "{e}");
+        let e = format!(
+            "{:#}",
+            d.add_negatives(&dir.path().join("nope"), 1).unwrap_err()
+        );
+        assert!(e.contains("nope") && e.contains("not found"), "{e}");
+        let bare = dir.path().join("bare");
+        std::fs::create_dir_all(&bare).unwrap();
+        let e = format!("{:#}", d.add_negatives(&bare, 1).unwrap_err());
+        assert!(e.contains("bare") && e.contains("no frames"), "{e}");
+        let e = format!("{:#}", d.add_negatives(&frames, 0).unwrap_err());
+        assert!(e.contains("at least 1"), "{e}");
+        assert_eq!(d.items.len(), 24, "failed calls add nothing");
     }
 
     #[test]

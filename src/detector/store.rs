@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::augment::AugmentParams;
 use super::backbone::BackboneInfo;
-use super::data::ClassInfo;
+use super::data::{ClassInfo, NegativeSource};
 use super::model::{Head, HeadConfig};
 use crate::util;
 
@@ -44,6 +44,9 @@ pub struct DatasetRef {
     pub boxes: usize,
     pub train_images: usize,
     pub val_images: usize,
+    /// Frames added as negatives (`--negatives`), counted in `images` and `train_images`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub negatives: Vec<NegativeSource>,
 }
 
 /// One epoch of the training log (losses are means over the epoch's steps).

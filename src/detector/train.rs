@@ -18,7 +18,7 @@ use tract_linalg::multithread::{Executor, multithread_tract_scope};
 
 use super::augment::{AugmentParams, augment};
 use super::backbone::FeatureExtractor;
-use super::data::{BoxMask, Dataset, Item, Split, time_split};
+use super::data::{BoxMask, Dataset, Item, Split};
 use super::infer::{AnchorCache, InferParams, detect_input};
 use super::model::{Head, HeadConfig, NeckInput};
 use super::paste::Cutout;
@@ -188,7 +188,7 @@ pub fn train(
         a.validate()?;
     }
     let n = dataset.items.len();
-    let split: Split = time_split(n, opts.val_fraction, opts.val_segments);
+    let split: Split = dataset.split(opts.val_fraction, opts.val_segments);
     ensure!(
         !split.train.is_empty(),
         "{}: no training images after the split",
@@ -410,6 +410,7 @@ pub fn train(
             boxes: dataset.items.iter().map(|it| it.boxes.len()).sum(),
             train_images: split.train.len(),
             val_images: split.val.len(),
+            negatives: dataset.negative_sources.clone(),
         },
         training: record.clone(),
         versions: Versions::current(),

@@ -7,14 +7,15 @@ use anyhow::Result;
 use super::{DemoConfig, FrameFormat, Preset, TestConfig};
 
 /// Generate a synthetic demonstration video with exact ground truth, or (`--test-of`) hand-free
-/// test scenes of a demonstration's objects.
+/// test scenes of a demonstration's objects, or (`--workspace-of`) the same kind of scenes
+/// without them.
 #[derive(clap::Args, Debug)]
 pub struct SynthArgs {
     /// Output directory (replaced atomically).
     #[arg(long)]
     pub out: PathBuf,
     /// Seed of every random choice; the same seed gives byte-identical output. Default 0; with
-    /// --test-of, derived from the demonstration's seed.
+    /// --test-of or --workspace-of, derived from the demonstration's seed.
     #[arg(long)]
     pub seed: Option<u64>,
     #[arg(long, value_enum, default_value_t = Preset::Sort, conflicts_with = "test_of")]
@@ -37,12 +38,18 @@ pub struct SynthArgs {
     #[arg(long, value_enum, default_value_t = FrameFormat::Mp4)]
     pub format: FrameFormat,
     /// Make test scenes for the demonstration in this directory instead.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "workspace_of")]
     pub test_of: Option<PathBuf>,
-    /// Number of test scenes.
+    /// Make workspace scenes for the demonstration in this directory instead: test-scene-like
+    /// clips (tables, distractors, trays, a panning camera) with none of its objects, whose
+    /// frames `showtell train --negatives` takes as background. Their seeds never repeat a
+    /// test scene's.
+    #[arg(long, conflicts_with_all = ["preset", "seconds", "objects"])]
+    pub workspace_of: Option<PathBuf>,
+    /// Number of test (or workspace) scenes.
     #[arg(long, default_value_t = 5)]
     pub count: usize,
-    /// Frames per test scene.
+    /// Frames per test (or workspace) scene.
     #[arg(long, default_value_t = 24)]
     pub frames: usize,
     /// Also write a contact sheet PNG (12 frames with ground-truth overlays); with --test-of,
@@ -52,7 +59,8 @@ pub struct SynthArgs {
 }
 
 pub fn run(a: SynthArgs) -> Result<()> {
-    if let Some(demo) = a.test_of {
+    let workspace = a.workspace_of.is_some();
+    if let Some(demo) = a.test_of.or(a.workspace_of) {
         let cfg = TestConfig {
             demo,
             count: a.count,
@@ -63,11 +71,13 @@ pub fn run(a: SynthArgs) -> Result<()> {
             height: a.height,
             fps: a.fps,
             sheets: a.sheet.clone(),
+            workspace,
         };
         let set = super::write_test_set(&cfg, &a.out)?;
         println!(
-            "wrote {} test scenes of {} frames to {}",
+            "wrote {} {} scenes of {} frames to {}",
             set.scenes.len(),
+            if workspace { "workspace" } else { "test" },
             cfg.frames,
             a.out.display()
         );

@@ -47,6 +47,8 @@ pub enum SceneKind {
     Demonstration,
     /// A robot-camera-like clip without hands, for testing a detector.
     TestScene,
+    /// A test-scene-like clip with none of the demonstration's objects: negatives for training.
+    Workspace,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

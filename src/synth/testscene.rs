@@ -4,6 +4,11 @@
 //!
 //! Each scene is a short clip (default 24 frames at the demonstration's frame rate) in which
 //! the objects stay put and the camera moves.
+//!
+//! A workspace set ([`TestConfig::workspace`]) is the same kind of scene with none of the
+//! demonstration's objects: what a robot's camera sees of its workspace before the objects
+//! arrive. Training takes its frames as negatives (`showtell train --negatives`), so tables,
+//! mugs, boxes and other assemblies of the kit are seen as background at least once.
 
 use std::path::{Path, PathBuf};
 
@@ -38,6 +43,9 @@ pub struct TestConfig {
     pub fps: Option<f64>,
     /// Write a contact sheet per scene (`scene_NNN.png`) into this directory.
     pub sheets: Option<PathBuf>,
+    /// Scenes of the workspace without the demonstration's objects (negatives for training),
+    /// from their own seed stream, so they never repeat a test scene.
+    pub workspace: bool,
 }
 
 /// Frame size, rate and length of a test clip.
@@ -49,13 +57,15 @@ pub struct ClipShape {
     pub frames: usize,
 }
 
-/// Plan test scene `index` of the set seeded by `seed`.
+/// Plan test scene `index` of the set seeded by `seed`; with `workspace`, one without any of
+/// the demonstration's objects (the rest is drawn as for a test scene).
 pub fn plan_scene(
     demo: &GroundTruth,
     source: &SourceDemo,
     seed: u64,
     index: usize,
     shape: ClipShape,
+    workspace: bool,
 ) -> Result<Clip> {
     let ClipShape {
         width: w,
@@ -63,7 +73,14 @@ pub fn plan_scene(
         fps,
         frames,
     } = shape;
-    let s = rng::sub_seed(seed, "test-scene", index as u64);
+    // Workspace scenes have their own stream: with the same `seed` they still differ from the
+    // test scenes (else they would show the test scenes' tables and distractors).
+    let stream = if workspace {
+        "workspace-scene"
+    } else {
+        "test-scene"
+    };
+    let s = rng::sub_seed(seed, stream, index as u64);
     let margin = (0.1 * w.min(h) as f32).round() as u32;
     let mut rb = rng::rng(s, "background", 0);
     let (bg, table) = table_background(w + 2 * margin, h + 2 * margin, &mut rb);
@@ -77,7 +94,9 @@ pub fn plan_scene(
     // Ids as in the demonstration: every manipulated object is listed; some are absent here.
     let manipulated: Vec<_> = demo.manipulated().cloned().collect();
     let mut present: Vec<bool> = manipulated.iter().map(|_| r.random_bool(0.85)).collect();
-    if !present.iter().any(|p| *p) {
+    if workspace {
+        present.fill(false);
+    } else if !present.iter().any(|p| *p) {
         let k = r.random_range(0..present.len());
         present[k] = true;
     }
@@ -122,7 +141,7 @@ pub fn plan_scene(
     }
     // The demonstration's untouched objects may show up too (same look, not a target).
     for o in demo.objects.iter().filter(|o| o.role == Role::Untouched) {
-        if r.random_bool(0.5) {
+        if r.random_bool(0.5) && !workspace {
             let p = place(&mut r, 1.0);
             let pose = random_pose(&scene, p, &mut r);
             let id = scene.objects.len() as u32;
@@ -157,7 +176,17 @@ pub fn plan_scene(
         );
         k_dist += 1;
     }
-    for _ in 0..r.random_range(1..=4usize) {
+    // A workspace scene has no objects to stand in front of: its would-be occluders (one per
+    // object with the test scenes' odds, 0.85 × 0.5) stand anywhere, so it is as cluttered as a
+    // test scene.
+    let free = if workspace {
+        (0..manipulated.len())
+            .filter(|_| r.random_bool(0.85 * 0.5))
+            .count()
+    } else {
+        0
+    };
+    for _ in 0..free + r.random_range(1..=4usize) {
         let kind = kinds[r.random_range(0..3)];
         let spec = random_spec(&mut r, kind);
         let p = place(&mut r, 1.0);
@@ -220,14 +249,19 @@ pub fn plan_scene(
         cams,
         fps,
         s,
-        "test".into(),
-        SceneKind::TestScene,
+        if workspace { "workspace" } else { "test" }.into(),
+        if workspace {
+            SceneKind::Workspace
+        } else {
+            SceneKind::TestScene
+        },
         Some(source.clone()),
         rng::sub_seed(s, "noise", 0),
     ))
 }
 
-/// Write `count` test scenes for the demonstration in `cfg.demo` into `out`.
+/// Write `count` test scenes (or, with `cfg.workspace`, workspace scenes) for the
+/// demonstration in `cfg.demo` into `out`.
 pub fn write_test_set(cfg: &TestConfig, out: &Path) -> Result<TestSet> {
     let gt_path = cfg.demo.join("gt.json");
     let demo = GroundTruth::load(&gt_path)
@@ -285,9 +319,14 @@ pub fn write_test_set(cfg: &TestConfig, out: &Path) -> Result<TestSet> {
         (64..=3840).contains(&w) && (64..=2160).contains(&h),
         "size must be within 64..=3840 × 64..=2160, got {w}x{h}"
     );
+    let stream = if cfg.workspace {
+        "workspace-set"
+    } else {
+        "test-set"
+    };
     let seed = cfg
         .seed
-        .unwrap_or_else(|| rng::sub_seed(demo.seed, "test-set", 0));
+        .unwrap_or_else(|| rng::sub_seed(demo.seed, stream, 0));
     let source = SourceDemo {
         gt_sha256: util::sha256_file(&gt_path)?,
         seed: demo.seed,
@@ -307,7 +346,7 @@ pub fn write_test_set(cfg: &TestConfig, out: &Path) -> Result<TestSet> {
             fps,
             frames: cfg.frames,
         };
-        let mut clip = plan_scene(&demo, &source, seed, i, shape)?;
+        let mut clip = plan_scene(&demo, &source, seed, i, shape, cfg.workspace)?;
         let sheet = cfg.sheets.as_ref().map(|d| d.join(format!("{name}.png")));
         let gt = clip.write(&dir, cfg.format, &name, sheet.as_deref())?;
         gt.append_coco(
