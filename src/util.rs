@@ -95,6 +95,20 @@ pub fn sha256_file(path: &Path) -> Result<String> {
     Ok(hex(&h.finalize()))
 }
 
+/// SHA-256 of `"<name> <sha256>\n"` per file, in the given order: how a frame folder is
+/// recorded (`showtell synth`, seeders, detector negatives).
+pub fn frames_sha256(files: &[PathBuf]) -> Result<String> {
+    let mut manifest = String::new();
+    for p in files {
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy())
+            .unwrap_or_default();
+        manifest.push_str(&format!("{name} {}\n", sha256_file(p)?));
+    }
+    Ok(sha256_bytes(manifest.as_bytes()))
+}
+
 fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }

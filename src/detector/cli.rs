@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use super::augment::AugmentParams;
 use super::backbone::{EffNetBackbone, FeatureExtractor};
-use super::data::{Dataset, ImageRef, annotation_file, load_images};
+use super::data::{Dataset, ImageRef, annotation_file, is_coco, load_images};
 use super::train::{TrainOptions, train};
 use super::{Detection, Detector};
 use crate::primitives::draw::{contact_sheet, draw_labeled_box, palette};
@@ -313,8 +313,7 @@ fn read_image(p: &Path) -> Result<image::RgbImage> {
 /// dataset's video frames are decoded up front, each video once).
 fn list_inputs(input: &Path, fps: Option<f64>) -> Result<(usize, FrameIter)> {
     let ts = move |i: usize| fps.map(|f| i as f64 / f);
-    let is_coco = input.is_file() && extension(input) == "json"
-        || input.is_dir() && annotation_file(input).is_ok();
+    let is_coco = is_coco(input);
     if input.is_dir() && !is_coco {
         let mut files: Vec<PathBuf> = std::fs::read_dir(input)
             .with_context(|| format!("listing {}", input.display()))?

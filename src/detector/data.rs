@@ -233,6 +233,16 @@ pub const ANNOTATION_FILES: [&str; 3] = ["annotations.json", "coco_gt.json", "co
 /// them and their regression targets would be extreme.
 pub const MIN_BOX_SIDE: f32 = 1.0;
 
+/// Whether `path` names a COCO dataset: a JSON file, or a directory holding one of
+/// [`ANNOTATION_FILES`].
+pub fn is_coco(path: &Path) -> bool {
+    let json = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    path.is_file() && json || path.is_dir() && annotation_file(path).is_ok()
+}
+
 /// The annotation file of a dataset directory (or `path` itself when it is a file).
 pub fn annotation_file(path: &Path) -> Result<PathBuf> {
     if !path.is_dir() {
@@ -386,10 +396,8 @@ impl Dataset {
         ensure!(every > 0, "--negatives-every must be at least 1");
         let at = path.display().to_string();
         ensure!(path.exists(), "negatives {at}: not found");
-        let is_coco = path.is_file() && path.extension().and_then(|e| e.to_str()) == Some("json")
-            || path.is_dir() && annotation_file(path).is_ok();
         // (image, width, height) of every source frame, in order.
-        let (frames, sha256): (Vec<(ImageRef, u32, u32)>, String) = if is_coco {
+        let (frames, sha256): (Vec<(ImageRef, u32, u32)>, String) = if is_coco(path) {
             let ann = annotation_file(path)?;
             let gt = CocoGt::load(&ann).with_context(|| format!("negatives {at}"))?;
             ensure!(
@@ -412,31 +420,23 @@ impl Dataset {
             }
             (v, crate::util::sha256_file(&ann)?)
         } else if path.is_dir() {
-            let mut files: Vec<PathBuf> = std::fs::read_dir(path)
-                .with_context(|| format!("negatives {at}: listing the folder"))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    p.is_file()
-                        && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                            matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png")
-                        })
-                })
+            // Frames as `showtell video` and the seeders read a folder: natural order, one size.
+            let folder = match crate::video::FolderSource::open(path, &Default::default()) {
+                Ok(f) => f,
+                Err(crate::video::VideoError::NoFrames { .. }) => bail!(
+                    "negatives {at}: no frames (expected a video, a folder of JPEG/PNG images, \
+                     or a COCO dataset)"
+                ),
+                Err(e) => return Err(e).with_context(|| format!("negatives {at}")),
+            };
+            let info = crate::video::VideoSource::info(&folder);
+            let (w, h) = (info.width, info.height);
+            let files = folder.files();
+            let v = files
+                .iter()
+                .map(|f| (ImageRef::File(f.clone()), w, h))
                 .collect();
-            files.sort();
-            let mut list = String::new();
-            let mut v = Vec::with_capacity(files.len());
-            for f in files {
-                let (w, h) = image::image_dimensions(&f)
-                    .with_context(|| format!("negatives: reading {}", f.display()))?;
-                let name = f.file_name().map(|n| n.to_string_lossy().into_owned());
-                list.push_str(&format!(
-                    "{} {}\n",
-                    name.unwrap_or_default(),
-                    crate::util::sha256_file(&f)?
-                ));
-                v.push((ImageRef::File(f), w, h));
-            }
-            (v, crate::util::sha256_bytes(list.as_bytes()))
+            (v, crate::util::frames_sha256(files)?)
         } else {
             let src = crate::video::open(path, &crate::video::SourceOptions::default())
                 .with_context(|| format!("negatives {at}: opening it as a video"))?;

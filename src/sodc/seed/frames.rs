@@ -160,15 +160,7 @@ pub fn input_sha256(path: &Path) -> Result<String> {
         })
         .collect();
     names.sort_by(|a, b| natord::compare(&a.to_string_lossy(), &b.to_string_lossy()));
-    let mut manifest = String::new();
-    for p in &names {
-        let name = p
-            .file_name()
-            .map(|n| n.to_string_lossy())
-            .unwrap_or_default();
-        manifest.push_str(&format!("{name} {}\n", util::sha256_file(p)?));
-    }
-    Ok(util::sha256_bytes(manifest.as_bytes()))
+    util::frames_sha256(&names)
 }
 
 /// SHA-256 of the installed model files, keyed `model:<id>` (from each model's `asset.json`).
