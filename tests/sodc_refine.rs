@@ -102,6 +102,25 @@ fn a_resting_patch_of_the_mug_grows_over_the_mug_and_a_moving_object_is_kept() {
             "moving object changed at frame {f}"
         );
     }
+    // Capped at the object's usual box: that refined box is 81×97 px, 2.18× the patch (every
+    // item's box here), so a cap of 2 turns it down and 2.4 lets it through.
+    for (cap, accepted) in [(2.0, 0), (2.4, 1)] {
+        let mut again = items(0, &resting);
+        let q = RefineParams {
+            max_median_box: cap,
+            ..Default::default()
+        };
+        let st = refine_items(
+            &mut again,
+            &frames,
+            &sam,
+            &q,
+            &indicatif::ProgressBar::hidden(),
+        )
+        .unwrap();
+        assert_eq!(st.accepted, accepted, "cap {cap}: {st:?}");
+        assert_eq!(again[0].bbox == patch, accepted == 0, "cap {cap}");
+    }
     // Turned off, nothing is needed.
     let off = RefineParams {
         enabled: false,

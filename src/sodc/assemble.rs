@@ -95,6 +95,22 @@ pub struct DatasetItem {
     pub score: f32,
 }
 
+#[cfg(test)]
+impl DatasetItem {
+    /// A test item of object 0 in a `w`×`h` frame: the box `b`, filled.
+    pub(crate) fn of_box(frame: u32, b: [f32; 4], (w, h): (u32, u32), support: u32) -> Self {
+        let bbox = BBox::new(b[0], b[1], b[2], b[3]);
+        DatasetItem {
+            frame,
+            label: 0,
+            bbox,
+            mask: Mask::from_box(w, h, &bbox).to_coco(),
+            support,
+            score: support as f32 / 4.0,
+        }
+    }
+}
+
 /// Each object's items in frame order (indices into `items`).
 pub(crate) fn series_of(items: &[DatasetItem]) -> Vec<Vec<usize>> {
     let mut by: BTreeMap<u32, Vec<usize>> = BTreeMap::new();

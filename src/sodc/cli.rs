@@ -281,9 +281,10 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
             refined.ms / 1e3
         );
     }
+    let grasps = super::hold::grasps_of(&set, &c, ap.hold.grasp_gap)?;
     let held = super::hold::hold_from_frames(
         &mut asm.items,
-        &super::hold::grasps_of(&set, &c, ap.hold.grasp_gap)?,
+        &grasps,
         Some(&mut asm.stats),
         set.video.num_frames,
         (set.video.width, set.video.height),
@@ -304,6 +305,24 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
             held.ms / 1e3
         );
     }
+    let again = super::refine::refine_after_hold(
+        &mut asm.items,
+        &refined.replaced,
+        &grasps.spans(),
+        |need| super::refine::pick_frames(stream()?, need),
+        &ap.refine,
+        true,
+    )?;
+    if again.rests > 0 {
+        println!(
+            "refinement after step 4c: {} of {} resting objects refined ({} items, {} encodes, {:.1} s)",
+            again.accepted,
+            again.rests,
+            again.items_replaced,
+            again.encodes,
+            again.ms / 1e3
+        );
+    }
     let source = open()?;
     let opts = WriteOptions {
         yolo: a.yolo,
@@ -311,7 +330,10 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
         tracks: Some(input_ref(&a.tracks)?),
         jpeg_quality: None,
         sampling: None,
-        models: crate::models::merge_refs(&set.models, &refined.models),
+        models: crate::models::merge_refs(
+            &crate::models::merge_refs(&set.models, &refined.models),
+            &again.models,
+        ),
     };
     let frames = source.map(|f| f.map_err(anyhow::Error::from));
     let m = write_dataset(&a.out, frames, &set, &c, &asm, &opts)?;

@@ -397,6 +397,21 @@ pub struct Grasps {
     pub ends: Vec<GraspEnd>,
 }
 
+impl Grasps {
+    /// `(label, first frame, last frame)` of each grasp, for step 4d. `starts[k]` and `ends[k]`
+    /// are one grasp's ends; when they name two objects, the span counts for both.
+    pub fn spans(&self) -> Vec<(u32, u32, u32)> {
+        let mut out = Vec::new();
+        for (a, b) in self.starts.iter().zip(&self.ends) {
+            out.push((a.label, a.frame, b.frame));
+            if b.label != a.label {
+                out.push((b.label, a.frame, b.frame));
+            }
+        }
+        out
+    }
+}
+
 /// The grasps of `set`'s seeds: per hand, runs of seed frames at most `max_gap` apart. A run's
 /// start belongs to the object of its first seed that joined an object, its end to the object
 /// of its last. A hand that puts one object down and takes the next within `max_gap` frames
@@ -970,15 +985,7 @@ mod tests {
     }
 
     fn item(frame: u32, b: [f32; 4]) -> DatasetItem {
-        let bbox = BBox::new(b[0], b[1], b[2], b[3]);
-        DatasetItem {
-            frame,
-            label: 0,
-            bbox,
-            mask: Mask::from_box(W, H, &bbox).to_coco(),
-            support: 4,
-            score: 1.0,
-        }
+        DatasetItem::of_box(frame, b, (W, H), 4)
     }
 
     /// The lift and put-down tests' scene: 128×96, room for the object to be carried off.
@@ -997,15 +1004,7 @@ mod tests {
     }
 
     fn wide_item(frame: u32, b: [f32; 4]) -> DatasetItem {
-        let bbox = BBox::new(b[0], b[1], b[2], b[3]);
-        DatasetItem {
-            frame,
-            label: 0,
-            bbox,
-            mask: Mask::from_box(WIDE_W, WIDE_H, &bbox).to_coco(),
-            support: 3,
-            score: 0.9,
-        }
+        DatasetItem::of_box(frame, b, (WIDE_W, WIDE_H), 3)
     }
 
     /// The frames `need` of `frames`, as a video reader yields them.

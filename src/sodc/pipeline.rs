@@ -15,7 +15,7 @@ use super::cluster::{ClusterParams, cluster};
 use super::dataset::{InputRef, Manifest, WriteOptions, write_dataset};
 use super::hold::{HoldStats, hold_from_frames};
 use super::oracle::oracle_seeds_for_video;
-use super::refine::{RefineStats, refine_from_frames};
+use super::refine::{RefineStats, refine_after_hold, refine_from_frames};
 use super::seed::SeedSet;
 use super::seed::frames::SeedVideo;
 use super::seed::hands::{self, HandsConfig, HandsSeeder};
@@ -112,7 +112,10 @@ pub struct PipelineReport {
     pub refine: RefineStats,
     /// Step 4c: resting objects kept in place through their trackers' losses.
     pub hold: HoldStats,
-    /// `(stage, seconds)` in order: seeds, tracks, consolidation, refine, hold, dataset.
+    /// Step 4d: rests that step 4c steadied, refined like step 4b.
+    pub refine_after_hold: RefineStats,
+    /// `(stage, seconds)` in order: seeds, tracks, consolidation, refine, hold, refine after
+    /// hold, dataset.
     pub stage_seconds: Vec<(String, f64)>,
     pub total_seconds: f64,
 }
@@ -253,9 +256,10 @@ pub fn run_pipeline(
     )?;
     stages.push(("refine".into(), t.elapsed().as_secs_f64()));
     let t = Instant::now();
+    let grasps = super::hold::grasps_of(&tracks, &c, cfg.assemble.hold.grasp_gap)?;
     let held = hold_from_frames(
         &mut asm.items,
-        &super::hold::grasps_of(&tracks, &c, cfg.assemble.hold.grasp_gap)?,
+        &grasps,
         Some(&mut asm.stats),
         tracks.video.num_frames,
         (tracks.video.width, tracks.video.height),
@@ -265,6 +269,16 @@ pub fn run_pipeline(
         &cfg.assemble.hold,
     )?;
     stages.push(("hold".into(), t.elapsed().as_secs_f64()));
+    let t = Instant::now();
+    let refined_again = refine_after_hold(
+        &mut asm.items,
+        &refined.replaced,
+        &grasps.spans(),
+        |need| sv.frames_at(need)?.collect(),
+        &cfg.assemble.refine,
+        cfg.progress,
+    )?;
+    stages.push(("refine after hold".into(), t.elapsed().as_secs_f64()));
     let t = Instant::now();
     let fps_out = sv.video.fps;
     let frames = sv.frames()?.map(move |r| {
@@ -283,7 +297,10 @@ pub fn run_pipeline(
         }),
         jpeg_quality: None,
         sampling: Some(sv.sampling.clone()),
-        models: models::merge_refs(&used_models, &refined.models),
+        models: models::merge_refs(
+            &models::merge_refs(&used_models, &refined.models),
+            &refined_again.models,
+        ),
     };
     let manifest = write_dataset(out, frames, &tracks, &c, &asm, &opts)?;
     super::seed::sheet::write_seed_sheet(&seeds, &sv, 24, &out.join("review/seeds.png"))?;
@@ -307,6 +324,7 @@ pub fn run_pipeline(
         tracker: timings,
         refine: refined,
         hold: held,
+        refine_after_hold: refined_again,
         stage_seconds: stages,
         total_seconds: start.elapsed().as_secs_f64(),
     };
