@@ -695,7 +695,7 @@ mod tests {
         let left = after_hold_items(&items, &refined, &[]);
         let sub: Vec<DatasetItem> = left.iter().map(|&i| items[i].clone()).collect();
         assert!(Plan::new(&sub, &q).rests.is_empty());
-        // Off: the band must still be a fraction.
+        // Bad values are refused by name: the band is a fraction, the cap is ≥ 0.
         let bad = RefineParams {
             after_hold_stable_iou: 1.5,
             ..p.clone()
