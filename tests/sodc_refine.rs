@@ -2,12 +2,10 @@
 //! only a patch of the blue mug for 21 still frames grows over more of the mug and nothing else
 //! (eye-picked mug box as in `models_sam.rs`); a moving object is left alone.
 
-use std::collections::BTreeMap;
-
 use showtell::models::{ModelId, Sam, ensure};
 use showtell::primitives::{BBox, Mask};
 use showtell::sodc::assemble::DatasetItem;
-use showtell::sodc::refine::{RefineParams, frames_needed, refine_items};
+use showtell::sodc::refine::{RefineParams, Refiner, frames_needed};
 
 const FRAME: &str = "../shared/data/sam2_gallery/04_coffee_frames_960x540/00120.jpg";
 const MUG: BBox = BBox::new(556.0, 262.0, 698.0, 404.0);
@@ -52,15 +50,17 @@ fn a_resting_patch_of_the_mug_grows_over_the_mug_and_a_moving_object_is_kept() {
     // The rest spans grid frames 0, 10 and 20; one encode is enough.
     let need = frames_needed(&all, &p);
     assert_eq!(need.len(), 1, "{need:?}");
-    let frames: BTreeMap<u32, image::RgbImage> = need.iter().map(|&f| (f, img.clone())).collect();
-    let stats = refine_items(
-        &mut all,
-        &frames,
-        &sam,
-        &p,
-        &indicatif::ProgressBar::hidden(),
-    )
-    .unwrap();
+    let mut refiner = Refiner::with_sam(sam);
+    let stats = refiner
+        .refine(
+            &mut all,
+            |want| {
+                assert_eq!(want, &need);
+                Ok(want.iter().map(|&f| (f, img.clone())).collect())
+            },
+            &p,
+        )
+        .unwrap();
     println!("{stats:?}");
     assert_eq!(stats.rests, 1, "{stats:?}");
     assert_eq!(stats.encodes, 1, "{stats:?}");
@@ -103,23 +103,30 @@ fn a_resting_patch_of_the_mug_grows_over_the_mug_and_a_moving_object_is_kept() {
         );
     }
     // Capped at the object's usual box: that refined box is 81×97 px, 2.18× the patch (every
-    // item's box here), so a cap of 2 turns it down and 2.4 lets it through.
+    // item's box here), so a cap of 2 turns it down and 2.4 lets it through. Frame 0's
+    // embedding is kept from the first pass: no frame is read or encoded again.
     for (cap, accepted) in [(2.0, 0), (2.4, 1)] {
         let mut again = items(0, &resting);
         let q = RefineParams {
             max_median_box: cap,
             ..Default::default()
         };
-        let st = refine_items(
-            &mut again,
-            &frames,
-            &sam,
-            &q,
-            &indicatif::ProgressBar::hidden(),
-        )
-        .unwrap();
+        let st = refiner
+            .refine(
+                &mut again,
+                |want| anyhow::bail!("frames {want:?} read again"),
+                &q,
+            )
+            .unwrap();
+        assert_eq!((st.encodes, refiner.encoded()), (0, 1), "cap {cap}: {st:?}");
         assert_eq!(st.accepted, accepted, "cap {cap}: {st:?}");
         assert_eq!(again[0].bbox == patch, accepted == 0, "cap {cap}");
+        if accepted == 1 {
+            assert_eq!(
+                again[0].bbox, all[0].bbox,
+                "the kept embedding gives the same answer"
+            );
+        }
     }
     // Turned off, nothing is needed.
     let off = RefineParams {
