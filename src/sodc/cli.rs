@@ -299,6 +299,12 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
             again.ms / 1e3
         );
     }
+    if steps.claimed_cut > 0 {
+        println!(
+            "{} items lost pieces that other objects' items claim",
+            steps.claimed_cut
+        );
+    }
     let source = open()?;
     let opts = WriteOptions {
         yolo: a.yolo,

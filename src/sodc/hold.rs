@@ -70,6 +70,20 @@ pub struct HoldParams {
     /// tested like a gap against that still item and replaced by what passes (0: never).
     /// Parameter files without it get the default (the struct's `serde(default)`).
     pub max_shrink: f32,
+    /// After a put-down, and until the object's next grasp, an item of it with under
+    /// `stray_share` of its box inside the put-down box (its item at the grasp's last seed
+    /// frame) grown on each side by `stray_margin` of its longer side is dropped before the
+    /// gaps are filled: a resting object does not move, and tracks whose masks held fingers
+    /// leave with the hand (synthetic sort/1's object 2: every item from 3 frames after its
+    /// put-down to the end, 43 items, follows the arm away). 0: never.
+    pub stray_share: f32,
+    pub stray_margin: f32,
+    /// Only after an object settled there: its items of the `stray_settle` frames after the
+    /// grasp's last seed exist and are at the place. A hand's seeds can stop before the
+    /// release (the hands seeder's on synthetic sort/0: five frames early, the object still
+    /// moving), and the place is then a point on the way: without the test, recall there fell
+    /// from 0.759 to 0.646.
+    pub stray_settle: u32,
 }
 
 impl Default for HoldParams {
@@ -90,6 +104,9 @@ impl Default for HoldParams {
             lift_margin: 1.0,
             grasp_gap: 10,
             max_shrink: 0.8,
+            stray_share: 0.8,
+            stray_margin: 0.5,
+            stray_settle: 2,
         }
     }
 }
@@ -103,12 +120,18 @@ impl HoldParams {
                 ("max_diff", self.max_diff),
                 ("min_unchanged", self.min_unchanged),
                 ("max_shrink", self.max_shrink),
+                ("stray_share", self.stray_share),
             ],
         )?;
         ensure!(
             self.lift_margin >= 0.0 && self.lift_margin.is_finite(),
             "hold parameter lift_margin must be ≥ 0 (got {})",
             self.lift_margin
+        );
+        ensure!(
+            self.stray_margin >= 0.0 && self.stray_margin.is_finite(),
+            "hold parameter stray_margin must be ≥ 0 (got {})",
+            self.stray_margin
         );
         ensure!(
             self.lookback >= 1,
@@ -136,6 +159,9 @@ pub struct HoldStats {
     /// The same after their last items, from the put-down: each adds an item at the last frame.
     #[serde(default)]
     pub put_down_footprints: usize,
+    /// Items dropped as strays after a put-down (see [`HoldParams::stray_share`]).
+    #[serde(default)]
+    pub strays: usize,
     pub ms: f64,
 }
 
@@ -277,6 +303,63 @@ fn shrunk(
                 refs,
                 replace: Some(ids[k]),
             });
+        }
+    }
+    out
+}
+
+/// The items (indices) that stray from where their object was put down (see
+/// [`HoldParams::stray_share`]). `spans` are the grasps' `(label, first frame, last frame)`
+/// ([`Grasps::spans`]); overlapping ones (a hand-over) are one.
+fn strays(items: &[DatasetItem], spans: &[(u32, u32, u32)], p: &HoldParams) -> BTreeSet<usize> {
+    let mut out = BTreeSet::new();
+    if p.stray_share <= 0.0 {
+        return out;
+    }
+    for ids in &series_of(items) {
+        let label = items[ids[0]].label;
+        let mut own: Vec<(u32, u32)> = spans
+            .iter()
+            .filter(|s| s.0 == label)
+            .map(|s| (s.1, s.2))
+            .collect();
+        own.sort_unstable();
+        let mut merged: Vec<(u32, u32)> = Vec::new();
+        for (a, b) in own {
+            match merged.last_mut() {
+                Some(m) if a <= m.1 => m.1 = m.1.max(b),
+                _ => merged.push((a, b)),
+            }
+        }
+        for (k, &(first, last)) in merged.iter().enumerate() {
+            let next = merged.get(k + 1).map_or(u32::MAX, |m| m.0);
+            // The put-down box: the object's item at the grasp's last seed frame, or the
+            // latest one inside the grasp.
+            let Some(down) = ids
+                .iter()
+                .map(|&i| &items[i])
+                .filter(|it| (first..=last).contains(&it.frame))
+                .max_by_key(|it| it.frame)
+            else {
+                continue;
+            };
+            let b = down.bbox;
+            let place = b.expand(p.stray_margin * b.width().max(b.height()));
+            let away =
+                |it: &DatasetItem| it.bbox.intersection(&place) < p.stray_share * it.bbox.area();
+            let settle = last + p.stray_settle;
+            let settled = (last + 1..=settle).all(|f| {
+                ids.iter()
+                    .map(|&i| &items[i])
+                    .any(|it| it.frame == f && !away(it))
+            });
+            if !settled {
+                continue;
+            }
+            out.extend(ids.iter().copied().filter(|&i| {
+                let it = &items[i];
+                it.frame > settle && it.frame < next && away(it)
+            }));
         }
     }
     out
@@ -810,6 +893,21 @@ where
     }
     let cell = ((piece_gap * width.max(height) as f64).round() as u32).max(1);
     let limit = (p.max_diff * 255.0 * 3.0).round() as u32;
+    let stray = strays(items, &grasps.spans(), p);
+    let mut stats = stats;
+    if let Some(stats) = stats.as_deref_mut() {
+        for &i in &stray {
+            if let Some(s) = stats.iter_mut().find(|s| s.label == items[i].label) {
+                s.items = s.items.saturating_sub(1);
+            }
+        }
+    }
+    let n_strays = stray.len();
+    let mut k = 0;
+    items.retain(|_| {
+        k += 1;
+        !stray.contains(&(k - 1))
+    });
     let (placed, lifts) = footprints(
         items,
         grasps,
@@ -843,6 +941,7 @@ where
         shrunk: gaps.iter().filter(|g| g.replace.is_some()).count(),
         lift_footprints: lifts,
         put_down_footprints: anchors.len() - lifts,
+        strays: n_strays,
         ..Default::default()
     };
     // Which reference boxes to cut from which frame.
@@ -1142,6 +1241,78 @@ mod tests {
         );
         assert_eq!((st.shrunk, st.restored), (0, 0));
         assert_eq!(items, before);
+    }
+
+    #[test]
+    fn items_leaving_a_put_down_place_before_the_next_grasp_are_strays() {
+        let at = |label: u32, frame: u32, b: [f32; 4]| DatasetItem {
+            label,
+            ..DatasetItem::of_box(frame, b, (WIDE_W, WIDE_H), 3)
+        };
+        // Object 0 is carried in frames 0–4 and put down at frame 4 on a 20×20 px place, whose
+        // box grown by half its side is 30..70 × 30..70.
+        let mut items: Vec<DatasetItem> = (0..4)
+            .map(|f| at(0, f, [f as f32 * 10.0, 40.0, f as f32 * 10.0 + 20.0, 60.0]))
+            .collect();
+        items.push(at(0, 4, [40.0, 40.0, 60.0, 60.0]));
+        items.push(at(0, 5, [40.0, 40.0, 60.0, 60.0]));
+        // 0.8 of the box inside the grown place: kept. 0.32: a stray.
+        items.push(at(0, 6, [45.0, 50.0, 70.0, 75.0]));
+        items.push(at(0, 7, [50.0, 60.0, 75.0, 85.0]));
+        // Taken again at frame 9 (to frame 11): far from the place, but in the hand.
+        items.push(at(0, 9, [90.0, 10.0, 110.0, 30.0]));
+        items.push(at(0, 11, [100.0, 10.0, 120.0, 30.0]));
+        // Put down at frame 11: the place is now there. Frames 12 and 13 settle there.
+        items.push(at(0, 12, [100.0, 10.0, 120.0, 30.0]));
+        items.push(at(0, 13, [100.0, 10.0, 120.0, 30.0]));
+        items.push(at(0, 14, [40.0, 40.0, 60.0, 60.0]));
+        // Object 1 is never grasped: its moving items are not strays.
+        items
+            .extend((0..15).map(|f| at(1, f, [f as f32 * 5.0, 80.0, f as f32 * 5.0 + 10.0, 90.0])));
+        // Object 2's seeds stop at frame 4 while it is still carried: it never settles at
+        // the frame-4 place, so nothing strays.
+        items
+            .extend((0..15).map(|f| at(2, f, [f as f32 * 6.0, 60.0, f as f32 * 6.0 + 10.0, 70.0])));
+        let spans = [(0, 0, 4), (0, 9, 11), (2, 0, 4)];
+        let p = HoldParams::default();
+        let found: Vec<(u32, u32)> = strays(&items, &spans, &p)
+            .into_iter()
+            .map(|i| (items[i].label, items[i].frame))
+            .collect();
+        assert_eq!(found, vec![(0, 7), (0, 14)]);
+        // Overlapping grasps (a hand-over) are one: frame 7 lies inside it.
+        let handover = [(0, 0, 4), (0, 3, 8), (0, 9, 11)];
+        let found: Vec<u32> = strays(&items, &handover, &p)
+            .into_iter()
+            .map(|i| items[i].frame)
+            .collect();
+        assert_eq!(found, vec![14]);
+        // Frame 14 is the third frame after the grasp: settling over 3 frames needs it at
+        // the place, so nothing strays.
+        let slow = HoldParams {
+            stray_settle: 3,
+            ..Default::default()
+        };
+        let found: Vec<u32> = strays(&items, &[(0, 9, 11)], &p)
+            .into_iter()
+            .map(|i| items[i].frame)
+            .collect();
+        assert_eq!(found, vec![14]);
+        let found: Vec<u32> = strays(&items, &[(0, 9, 11)], &slow)
+            .into_iter()
+            .map(|i| items[i].frame)
+            .collect();
+        assert!(found.is_empty(), "{found:?}");
+        let off = HoldParams {
+            stray_share: 0.0,
+            ..Default::default()
+        };
+        assert!(strays(&items, &spans, &off).is_empty());
+        let bad = HoldParams {
+            stray_margin: -1.0,
+            ..Default::default()
+        };
+        assert!(format!("{:#}", bad.validate().unwrap_err()).contains("stray_margin"));
     }
 
     #[test]
