@@ -347,7 +347,7 @@ fn strays(items: &[DatasetItem], spans: &[(u32, u32, u32)], p: &HoldParams) -> B
             let place = b.expand(p.stray_margin * b.width().max(b.height()));
             let away =
                 |it: &DatasetItem| it.bbox.intersection(&place) < p.stray_share * it.bbox.area();
-            let settle = last + p.stray_settle;
+            let settle = last.saturating_add(p.stray_settle);
             let settled = (last + 1..=settle).all(|f| {
                 ids.iter()
                     .map(|&i| &items[i])
