@@ -312,18 +312,20 @@ pub fn cut_claimed_pieces(items: &mut [DatasetItem], share: f64) -> Result<usize
                 .filter(|&b| b != a && items[b].bbox.intersection(&items[a].bbox) > 0.0)
                 .collect()
         };
-        for &a in ids {
-            let others = touching(a);
-            if others.is_empty() {
-                continue;
-            }
-            let m = decode(&items[a])?;
-            let theirs: Vec<Mask> = others
-                .iter()
-                .map(|&b| decode(&items[b]))
-                .collect::<Result<_>>()?;
-            if let Some(cut) = cut_pieces(&m, &theirs, share) {
-                cuts.push((a, cut));
+        let neighbours: Vec<(usize, Vec<usize>)> = ids
+            .iter()
+            .map(|&a| (a, touching(a)))
+            .filter(|(_, o)| !o.is_empty())
+            .collect();
+        // Each touching item's mask, decoded once for the frame.
+        let masks: BTreeMap<usize, Mask> = neighbours
+            .iter()
+            .map(|(a, _)| Ok((*a, decode(&items[*a])?)))
+            .collect::<Result<_>>()?;
+        for (a, others) in &neighbours {
+            let theirs: Vec<&Mask> = others.iter().filter_map(|b| masks.get(b)).collect();
+            if let Some(cut) = cut_pieces(&masks[a], &theirs, share) {
+                cuts.push((*a, cut));
             }
         }
     }
@@ -338,7 +340,7 @@ pub fn cut_claimed_pieces(items: &mut [DatasetItem], share: f64) -> Result<usize
 
 /// `m` without its pieces, other than the largest, that have at least `share` of their pixels
 /// in `theirs`; none when no piece goes.
-fn cut_pieces(m: &Mask, theirs: &[Mask], share: f64) -> Option<Mask> {
+fn cut_pieces(m: &Mask, theirs: &[&Mask], share: f64) -> Option<Mask> {
     let b = m.bbox()?;
     let (x0, y0) = (b.x0.max(0.0) as u32, b.y0.max(0.0) as u32);
     let (x1, y1) = (

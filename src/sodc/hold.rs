@@ -875,7 +875,7 @@ fn anchor_of(
 pub fn hold_from_frames<I>(
     items: &mut Vec<DatasetItem>,
     grasps: &Grasps,
-    stats: Option<&mut [ObjectFrameStats]>,
+    mut stats: Option<&mut [ObjectFrameStats]>,
     num_frames: u32,
     (width, height): (u32, u32),
     piece_gap: f64,
@@ -894,7 +894,6 @@ where
     let cell = ((piece_gap * width.max(height) as f64).round() as u32).max(1);
     let limit = (p.max_diff * 255.0 * 3.0).round() as u32;
     let stray = strays(items, &grasps.spans(), p);
-    let mut stats = stats;
     if let Some(stats) = stats.as_deref_mut() {
         for &i in &stray {
             if let Some(s) = stats.iter_mut().find(|s| s.label == items[i].label) {

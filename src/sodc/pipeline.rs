@@ -382,13 +382,14 @@ where
         |need| pick_frames(read(need)?, need),
         &ap.refine,
     )?;
+    let t_after_hold = t.elapsed().as_secs_f64();
     let claimed_cut = super::assemble::cut_claimed_pieces(&mut asm.items, ap.claimed_share)?;
     Ok(FrameSteps {
         refine,
         hold,
         refine_after_hold,
         claimed_cut,
-        seconds: [t_refine, t_hold, t.elapsed().as_secs_f64()],
+        seconds: [t_refine, t_hold, t_after_hold],
     })
 }
 
