@@ -47,6 +47,13 @@ pub struct HoldParams {
     pub max_diff: f32,
     /// A gap frame gets an item when at least this share of the reference mask is unchanged.
     pub min_unchanged: f32,
+    /// A pixel darker than the reference's by up to this share, its colour kept, counts as
+    /// unchanged there: the arm's shadow falls over resting objects as it passes (synthetic
+    /// demo seed 1's object 3: about half its pixels darkened to 0.5–0.8 of their brightness,
+    /// so its items, parts of it for up to 7 frames at a time, were not restored; that scene
+    /// went 0.936 / 0.926 → 0.958 / 0.953). Only for restoring, not for footprints, where a
+    /// darker object on a lighter surface of its colour must count as a change. 0: off.
+    pub max_shadow: f32,
     /// An object whose first items are already in the hand (its trackers lost it at the lift,
     /// going backwards) has no still item before them. The place it was taken from is where
     /// frame 0 differs from a still frame after it left: within the first item's box grown by
@@ -64,6 +71,14 @@ pub struct HoldParams {
     /// Seed frames of one hand at most this far apart are one grasp (see [`grasps_of`]; 0: the
     /// grasps' seeds are not searched).
     pub grasp_gap: u32,
+    /// Within one hand's run of seeds, two objects' stretches less than this many frames apart
+    /// are one grasp, of the object with more seeds: a hand cannot put one object down and
+    /// take another between two frames. A carried object passing over a resting one makes
+    /// seeds whose tracks stay on the resting one (synthetic distractors/0: the last 4 of
+    /// object 2's seeds, on object 0, made object 0 a grasp at its put-down, so object 0's items
+    /// that then followed object 2 were not strays: P / R 0.909 / 0.925 → 0.939 / 0.934). 0: stretches are never
+    /// joined.
+    pub grasp_switch: u32,
     /// An item whose box has under this share of the area of a still item's box (within
     /// `lookback` items on either side) and lies inside it is *shrunk*: the trackers kept only
     /// part of a resting object, often when a track with a partial mask joined the vote. It is
@@ -100,9 +115,11 @@ impl Default for HoldParams {
             // when it was taken, and a looser one accepts a table close to the object's colour.
             max_diff: 0.1,
             min_unchanged: 0.5,
+            max_shadow: 0.6,
             lift_search: 60,
             lift_margin: 1.0,
             grasp_gap: 10,
+            grasp_switch: 3,
             max_shrink: 0.8,
             stray_share: 0.8,
             stray_margin: 0.5,
@@ -119,6 +136,7 @@ impl HoldParams {
                 ("stable_iou", self.stable_iou),
                 ("max_diff", self.max_diff),
                 ("min_unchanged", self.min_unchanged),
+                ("max_shadow", self.max_shadow),
                 ("max_shrink", self.max_shrink),
                 ("stray_share", self.stray_share),
             ],
@@ -353,6 +371,7 @@ fn strays(items: &[DatasetItem], spans: &[(u32, u32, u32)], p: &HoldParams) -> B
                     .map(|&i| &items[i])
                     .any(|it| it.frame == f && !away(it))
             });
+            tracing::debug!(label, first, last, next, settled, place = ?place, "put-down place");
             if !settled {
                 continue;
             }
@@ -421,6 +440,27 @@ fn changed(a: &[u8], b: &[u8], limit: u32) -> bool {
         .map(|(&u, &v)| u.abs_diff(v) as u32)
         .sum::<u32>()
         > limit
+}
+
+/// Whether RGB pixel `now` is `then` in a shadow: darker by a factor of at least `1 - depth`,
+/// and within `limit` of `then` scaled by that factor (the colour kept, only its brightness
+/// fell). 0: never.
+fn shaded(now: &[u8], then: &[u8], limit: u32, depth: f32) -> bool {
+    let sum = |p: &[u8]| p.iter().map(|&v| v as f32).sum::<f32>();
+    let (n, t) = (sum(now), sum(then));
+    if depth <= 0.0 || t <= 0.0 {
+        return false;
+    }
+    let k = n / t;
+    if !(1.0 - depth..=1.0).contains(&k) {
+        return false;
+    }
+    let off: f32 = now
+        .iter()
+        .zip(then)
+        .map(|(&u, &v)| (u as f32 - k * v as f32).abs())
+        .sum();
+    off <= limit as f32
 }
 
 /// Clears the pieces of `m` (set pixels inside `region`, binned into `cell`×`cell` cells that
@@ -501,7 +541,7 @@ impl Grasps {
 /// makes one run: it is cut where the seeds' object changes, and inside the run only seeds that
 /// joined an object mark a grasp's ends (noise seeds there are as often the empty hand leaving
 /// one object as the first touch of the next). Seeds without a hand side form their own runs.
-pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32) -> Result<Grasps> {
+pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32, switch: u32) -> Result<Grasps> {
     let (w, h) = (set.video.width, set.video.height);
     let mut out = Grasps::default();
     if max_gap == 0 {
@@ -553,6 +593,7 @@ pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32) -> Result<Grasps>
                     (None, _) => {}
                 }
             }
+            join_switches(&mut stretches, |i| r[i].0, switch);
             let n = stretches.len();
             for (j, &(label, first, last)) in stretches.iter().enumerate() {
                 let first = if j == 0 { 0 } else { first };
@@ -563,6 +604,28 @@ pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32) -> Result<Grasps>
         }
     }
     Ok(out)
+}
+
+/// Joins neighbouring stretches `(label, first, last)` (seed indices of one hand's run, in
+/// order; `frame` gives a seed's frame) that are less than `switch` frames apart into one of the
+/// label with more seeds, the earlier on a tie, until no two are and no two of one label
+/// neighbour (see
+/// [`HoldParams::grasp_switch`]).
+fn join_switches(
+    stretches: &mut Vec<(u32, usize, usize)>,
+    frame: impl Fn(usize) -> u32,
+    switch: u32,
+) {
+    let len = |s: &(u32, usize, usize)| s.2 - s.1 + 1;
+    while let Some(j) = (1..stretches.len()).find(|&j| {
+        stretches[j].0 == stretches[j - 1].0
+            || frame(stretches[j].1) < frame(stretches[j - 1].2).saturating_add(switch)
+    }) {
+        let (a, b) = (stretches[j - 1], stretches[j]);
+        let label = if len(&b) > len(&a) { b.0 } else { a.0 };
+        stretches[j - 1] = (label, a.1, b.2);
+        stretches.remove(j);
+    }
 }
 
 /// Radius of the opening that clears a footprint of camera-shake outlines (see [`footprints`]).
@@ -989,7 +1052,7 @@ where
                     continue;
                 }
                 total += 1;
-                if !changed(a, b, limit) {
+                if !changed(a, b, limit) || shaded(a, b, limit, p.max_shadow) {
                     same += 1;
                     kept.set(x, y, true);
                 }
@@ -1002,6 +1065,14 @@ where
                 best = Some((share, kept, r));
             }
         }
+        tracing::debug!(
+            label = g.label,
+            frame = g.frame,
+            shrunk = g.replace.is_some(),
+            refs = ?g.refs.iter().map(|&r| items[r].frame).collect::<Vec<_>>(),
+            share = best.as_ref().map(|b| b.0),
+            "gap"
+        );
         let Some((share, mut kept, r)) = best else {
             continue;
         };
@@ -1474,14 +1545,69 @@ mod tests {
             objects,
             timings: Default::default(),
         };
-        let g = grasps_of(&set, &c, 10).unwrap();
         let ends = |v: &[GraspEnd]| v.iter().map(|e| (e.label, e.frame)).collect::<Vec<_>>();
-        assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 40), (1, 15)]);
-        assert_eq!(ends(&g.ends), vec![(0, 24), (0, 35), (1, 44), (1, 15)]);
+        // Objects 0 and 1 are 5 frames apart at 35 and 40: two grasps at the default switch
+        // (3); one when 5 frames are too few to change objects, of object 0 (one seed each:
+        // the earlier).
+        for switch in [0, HoldParams::default().grasp_switch] {
+            let g = grasps_of(&set, &c, 10, switch).unwrap();
+            assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 40), (1, 15)]);
+            assert_eq!(ends(&g.ends), vec![(0, 24), (0, 35), (1, 44), (1, 15)]);
+        }
+        let g = grasps_of(&set, &c, 10, 6).unwrap();
+        assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 15)]);
+        assert_eq!(ends(&g.ends), vec![(0, 24), (0, 44), (1, 15)]);
+        let g = grasps_of(&set, &c, 10, 0).unwrap();
         let first = &g.starts[0];
         assert_eq!(first.bbox, BBox::new(10.0, 0.0, 14.0, 4.0));
         assert_eq!(Mask::from_coco(&first.mask).unwrap().area(), 16);
-        assert_eq!(grasps_of(&set, &c, 0).unwrap(), Grasps::default());
+        assert_eq!(grasps_of(&set, &c, 0, 0).unwrap(), Grasps::default());
+    }
+
+    #[test]
+    fn stretches_too_close_to_change_objects_join_under_the_longer_ones_label() {
+        // Seed i is at frame `frames[i]`. Object 2 is carried over object 0 (seeds 0-26, one
+        // per frame), whose tracks take its last 4 seeds (27-30).
+        let frames: Vec<u32> = (108..139).collect();
+        let mut s = vec![(2, 0, 26), (0, 27, 30)];
+        join_switches(&mut s, |i| frames[i], 3);
+        assert_eq!(s, vec![(2, 0, 30)]);
+        // A real change: 12 frames between the two objects' seeds.
+        let frames = [10, 11, 12, 24, 25];
+        let mut s = vec![(0, 0, 2), (1, 3, 4)];
+        join_switches(&mut s, |i| frames[i], 3);
+        assert_eq!(s, vec![(0, 0, 2), (1, 3, 4)]);
+        join_switches(&mut s, |i| frames[i], 13);
+        assert_eq!(s, vec![(0, 0, 4)]);
+        // A short stretch inside one object's: one stretch, which then joins nothing more; on
+        // a tie the earlier label stays; 0 joins nothing.
+        let frames: Vec<u32> = (0..10).collect();
+        let mut s = vec![(0, 0, 3), (1, 4, 4), (0, 5, 9)];
+        join_switches(&mut s, |i| frames[i], 2);
+        assert_eq!(s, vec![(0, 0, 9)]);
+        let mut s = vec![(3, 0, 1), (4, 2, 3)];
+        join_switches(&mut s, |i| frames[i], 2);
+        assert_eq!(s, vec![(3, 0, 3)]);
+        let mut s = vec![(3, 0, 1), (4, 2, 3)];
+        join_switches(&mut s, |i| frames[i], 0);
+        assert_eq!(s, vec![(3, 0, 1), (4, 2, 3)]);
+    }
+
+    #[test]
+    fn a_shadow_darkens_a_pixel_but_keeps_its_colour() {
+        let limit = (0.1f32 * 255.0 * 3.0).round() as u32;
+        let green = [100, 150, 50];
+        // The arm's shadow: 0.6 of the brightness, same colour.
+        assert!(changed(&[60, 90, 30], &green, limit));
+        assert!(shaded(&[60, 90, 30], &green, limit, 0.6));
+        assert!(!shaded(&[60, 90, 30], &green, limit, 0.3));
+        assert!(!shaded(&[60, 90, 30], &green, limit, 0.0));
+        // Skin over it, a black sleeve over a grey piece, and a brighter pixel are changes.
+        assert!(!shaded(&[200, 160, 130], &green, limit, 0.6));
+        assert!(!shaded(&[20, 20, 20], &[100, 100, 100], limit, 0.6));
+        assert!(!shaded(&[150, 225, 75], &green, limit, 0.6));
+        // A black reference says nothing.
+        assert!(!shaded(&[0, 0, 0], &[0, 0, 0], limit, 0.6));
     }
 
     #[test]
