@@ -442,9 +442,11 @@ fn changed(a: &[u8], b: &[u8], limit: u32) -> bool {
         > limit
 }
 
-/// Whether RGB pixel `now` is `then` in a shadow: darker by a factor of at least `1 - depth`,
-/// and within `limit` of `then` scaled by that factor (the colour kept, only its brightness
-/// fell). 0: never.
+/// Whether RGB pixel `now` is `then` in a shadow: darker by a factor `k` of at least
+/// `1 - depth`, and within `k · limit` of `then` scaled by `k` (the colour kept, only its
+/// brightness fell). The limit shrinks with the light: a black sleeve over a dark brown piece
+/// (30,32,35 over 85,79,17) is 45 from the piece at k 0.48, within `limit` (76) but not
+/// within `k · limit`. 0: never.
 fn shaded(now: &[u8], then: &[u8], limit: u32, depth: f32) -> bool {
     let sum = |p: &[u8]| p.iter().map(|&v| v as f32).sum::<f32>();
     let (n, t) = (sum(now), sum(then));
@@ -460,7 +462,7 @@ fn shaded(now: &[u8], then: &[u8], limit: u32, depth: f32) -> bool {
         .zip(then)
         .map(|(&u, &v)| (u as f32 - k * v as f32).abs())
         .sum();
-    off <= limit as f32
+    off <= k * limit as f32
 }
 
 /// Clears the pieces of `m` (set pixels inside `region`, binned into `cell`×`cell` cells that
@@ -1605,6 +1607,7 @@ mod tests {
         // Skin over it, a black sleeve over a grey piece, and a brighter pixel are changes.
         assert!(!shaded(&[200, 160, 130], &green, limit, 0.6));
         assert!(!shaded(&[20, 20, 20], &[100, 100, 100], limit, 0.6));
+        assert!(!shaded(&[30, 32, 35], &[85, 79, 17], limit, 0.6));
         assert!(!shaded(&[150, 225, 75], &green, limit, 0.6));
         // A black reference says nothing.
         assert!(!shaded(&[0, 0, 0], &[0, 0, 0], limit, 0.6));
