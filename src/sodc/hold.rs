@@ -293,7 +293,8 @@ fn shrunk(
     // How long each box lasts: the frames around it, without a break, whose boxes keep IoU ≥
     // `stable_iou` with it. A reference must last at least as long as the item it replaces:
     // the trackers also merge a resting object with its neighbour for a while, and a long run
-    // of a smaller box is then the object and the short larger one the mistake.
+    // of a smaller box is then the object and the short larger one the mistake. Anchors (a
+    // grasp's seed on its place, checked against the empty place) need not.
     let run: Vec<usize> = (0..ids.len())
         .map(|k| {
             1 + steady(items, ids, k, -1, ids.len(), p) + steady(items, ids, k, 1, ids.len(), p)
@@ -302,7 +303,7 @@ fn shrunk(
     let holds = |k: usize, j: usize| {
         let (it, r) = (&items[ids[k]].bbox, &items[ids[j]].bbox);
         still[j]
-            && run[j] >= run[k]
+            && (anchors.contains(&ids[j]) || run[j] >= run[k])
             && it.area() < p.max_shrink * r.area()
             && it.intersection(r) >= 0.9 * it.area()
     };
@@ -630,6 +631,12 @@ fn join_switches(
     }
 }
 
+/// Share of a still last item's mask that must lie inside the grasp's last seed for the item
+/// to count as a part of the object put down (see [`footprints`]). Not more: the seed at the
+/// release is the part the fingers leave in view (distractors/0's object 2: 0.75 of the
+/// bracket lies inside it).
+const PART_INSIDE: f32 = 0.7;
+
 /// Radius of the opening that clears a footprint of camera-shake outlines (see [`footprints`]).
 const OPEN_RADIUS: u8 = 2;
 
@@ -728,16 +735,37 @@ where
         places.push((true, lifts));
         let k = ids.len() - 1;
         let mut downs = Vec::new();
-        if last.frame < end && !is_still(items, ids, k, -1, &none, p) {
-            let grasp = grasps
-                .ends
-                .iter()
-                .filter(|g| g.label == last.label && g.frame + p.lift_search > last.frame)
-                .max_by_key(|g| g.frame);
+        let grasp = grasps
+            .ends
+            .iter()
+            .filter(|g| g.label == last.label && g.frame + p.lift_search > last.frame)
+            .max_by_key(|g| g.frame);
+        let moving = last.frame < end && !is_still(items, ids, k, -1, &none, p);
+        // A still last item whose mask lies inside the grasp's last seed's (`PART_INSIDE`) and has under
+        // `max_shrink` of its pixels: the trackers kept a part of the object they let go of
+        // (distractors/0's object 2: the bracket without its plate for the last 13 frames).
+        // Masks, not boxes: a seed with the fingers in it has a larger box than the whole
+        // object (bimanual/0's object 3).
+        let part = match grasp {
+            Some(g) if p.max_shrink > 0.0 && last.frame > g.frame => {
+                let m = Mask::from_coco(&last.mask).with_context(|| {
+                    format!("item of object {} frame {}", last.label, last.frame)
+                })?;
+                let s = Mask::from_coco(&g.mask)
+                    .with_context(|| format!("seed of object {} frame {}", g.label, g.frame))?;
+                let a = m.area() as f32;
+                a > 0.0
+                    && a < p.max_shrink * s.area() as f32
+                    && m.intersection_area(&s)? as f32 >= PART_INSIDE * a
+            }
+            _ => false,
+        };
+        if moving || part {
             tracing::debug!(
                 label = last.label,
                 last = last.frame,
                 seed = ?grasp.map(|g| g.frame),
+                moving,
                 "put-down"
             );
             // Not the last item: often the hand still covers most of the object when its trackers
@@ -1689,6 +1717,40 @@ mod tests {
                 .iter()
                 .filter(|i| i.frame > 10)
                 .all(|i| i.bbox == at_10[0])
+        );
+        // Still items after the put-down that are a part of the object (8×6 px of 16×12, as
+        // when the trackers keep a bracket without its plate): the seed, on the place, anchors
+        // them and they are restored to the whole object.
+        let mut parts = carried.clone();
+        parts.extend((10..20u32).map(|f| wide_item(f, [24.0, 18.0, 32.0, 24.0])));
+        let (items, st) = go_from(parts.clone(), &seed(20.0));
+        assert_eq!((st.put_down_footprints, items.len()), (1, 20));
+        for i in items.iter().filter(|i| i.frame >= 10) {
+            assert_eq!(
+                i.bbox,
+                BBox::new(20.0, 16.0, 36.0, 28.0),
+                "frame {}",
+                i.frame
+            );
+        }
+        // A seed no larger than those items is no sign of a part: nothing is anchored.
+        let small = BBox::new(24.0, 18.0, 32.0, 24.0);
+        let small_seed = Grasps {
+            starts: Vec::new(),
+            ends: vec![GraspEnd {
+                label: 0,
+                frame: 10,
+                bbox: small,
+                mask: Mask::from_box(w, h, &small).to_coco(),
+            }],
+        };
+        let (items, st) = go_from(parts, &small_seed);
+        assert_eq!(st.put_down_footprints, 0);
+        assert!(
+            items
+                .iter()
+                .filter(|i| i.frame >= 10)
+                .all(|i| i.bbox == small)
         );
     }
 }
