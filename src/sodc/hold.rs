@@ -51,8 +51,9 @@ pub struct HoldParams {
     /// unchanged there: the arm's shadow falls over resting objects as it passes (synthetic
     /// demo seed 1's object 3: about half its pixels darkened to 0.5–0.8 of their brightness,
     /// so its items, parts of it for up to 7 frames at a time, were not restored; that scene
-    /// went 0.936 / 0.926 → 0.958 / 0.953). Only for restoring, not for footprints, where a
-    /// darker object on a lighter surface of its colour must count as a change. 0: off.
+    /// went 0.936 / 0.926 → 0.956 / 0.950). See [`shaded`]. Only for restoring, not for
+    /// footprints, where a darker object on a lighter surface of its colour must count as a
+    /// change. 0: off.
     pub max_shadow: f32,
     /// An object whose first items are already in the hand (its trackers lost it at the lift,
     /// going backwards) has no still item before them. The place it was taken from is where
@@ -76,8 +77,8 @@ pub struct HoldParams {
     /// take another between two frames. A carried object passing over a resting one makes
     /// seeds whose tracks stay on the resting one (synthetic distractors/0: the last 4 of
     /// object 2's seeds, on object 0, made object 0 a grasp at its put-down, so object 0's items
-    /// that then followed object 2 were not strays: P / R 0.909 / 0.925 → 0.939 / 0.934). 0: stretches are never
-    /// joined.
+    /// that then followed object 2 were not strays: P / R 0.909 / 0.925 → 0.939 / 0.934).
+    /// 0: stretches are never joined.
     pub grasp_switch: u32,
     /// An item whose box has under this share of the area of a still item's box (within
     /// `lookback` items on either side) and lies inside it is *shrunk*: the trackers kept only
@@ -612,8 +613,7 @@ pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32, switch: u32) -> R
 /// Joins neighbouring stretches `(label, first, last)` (seed indices of one hand's run, in
 /// order; `frame` gives a seed's frame) that are less than `switch` frames apart into one of the
 /// label with more seeds, the earlier on a tie, until no two are and no two of one label
-/// neighbour (see
-/// [`HoldParams::grasp_switch`]).
+/// neighbour (see [`HoldParams::grasp_switch`]).
 fn join_switches(
     stretches: &mut Vec<(u32, usize, usize)>,
     frame: impl Fn(usize) -> u32,
@@ -664,8 +664,8 @@ struct Place<'a> {
 const MIN_SEED_CHANGE: f64 = 0.1;
 
 /// For each object whose first item is not still (already in the hand), the place it was taken
-/// from; and for each whose last item is not still (still in the hand), the grasp's last seed
-/// on the place it was put down (see [`HoldParams::lift_search`]). Each is an item that becomes
+/// from; and for each whose last item is not still (still in the hand) or is a part of the
+/// grasp's last seed, that seed on the place it was put down (see [`HoldParams::lift_search`]). Each is an item that becomes
 /// a still reference. Returns the items and how many of them are lifts.
 #[allow(clippy::too_many_arguments)]
 fn footprints<I>(
@@ -741,9 +741,10 @@ where
             .filter(|g| g.label == last.label && g.frame + p.lift_search > last.frame)
             .max_by_key(|g| g.frame);
         let moving = last.frame < end && !is_still(items, ids, k, -1, &none, p);
-        // A still last item whose mask lies inside the grasp's last seed's (`PART_INSIDE`) and has under
-        // `max_shrink` of its pixels: the trackers kept a part of the object they let go of
-        // (distractors/0's object 2: the bracket without its plate for the last 13 frames).
+        // A still last item whose mask lies inside the grasp's last seed's (`PART_INSIDE`)
+        // and has under `max_shrink` of its pixels: the trackers kept a part of the object
+        // they let go of (distractors/0's object 2: the bracket without its plate for the
+        // last 13 frames).
         // Masks, not boxes: a seed with the fingers in it has a larger box than the whole
         // object (bimanual/0's object 3).
         let part = match grasp {
