@@ -665,8 +665,9 @@ const MIN_SEED_CHANGE: f64 = 0.1;
 
 /// For each object whose first item is not still (already in the hand), the place it was taken
 /// from; and for each whose last item is not still (still in the hand) or is a part of the
-/// grasp's last seed, that seed on the place it was put down (see [`HoldParams::lift_search`]). Each is an item that becomes
-/// a still reference. Returns the items and how many of them are lifts.
+/// grasp's last seed, that seed on the place it was put down (see [`HoldParams::lift_search`]).
+/// Each is an item that becomes a still reference. Returns the items and how many of them are
+/// lifts.
 #[allow(clippy::too_many_arguments)]
 fn footprints<I>(
     items: &[DatasetItem],
@@ -744,9 +745,9 @@ where
         // A still last item whose mask lies inside the grasp's last seed's (`PART_INSIDE`)
         // and has under `max_shrink` of its pixels: the trackers kept a part of the object
         // they let go of (distractors/0's object 2: the bracket without its plate for the
-        // last 13 frames).
-        // Masks, not boxes: a seed with the fingers in it has a larger box than the whole
-        // object (bimanual/0's object 3).
+        // last 13 frames). Masks, not boxes: a seed with fingers in it has a larger box than
+        // the whole object (bimanual/0's object 3, whose whole last items the box test took
+        // for parts).
         let part = match grasp {
             Some(g) if p.max_shrink > 0.0 && last.frame > g.frame => {
                 let m = Mask::from_coco(&last.mask).with_context(|| {
