@@ -745,9 +745,7 @@ where
         // A still last item whose mask lies inside the grasp's last seed's (`PART_INSIDE`)
         // and has under `max_shrink` of its pixels: the trackers kept a part of the object
         // they let go of (distractors/0's object 2: the bracket without its plate for the
-        // last 13 frames). Masks, not boxes: a seed with fingers in it has a larger box than
-        // the whole object (bimanual/0's object 3, whose whole last items the box test took
-        // for parts).
+        // last 13 frames). Masks, not boxes: a seed's box also holds the fingers in it.
         let part = match grasp {
             Some(g) if p.max_shrink > 0.0 && last.frame > g.frame => {
                 let m = Mask::from_coco(&last.mask).with_context(|| {
