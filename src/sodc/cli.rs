@@ -299,6 +299,12 @@ fn run_cluster(a: ClusterArgs) -> Result<()> {
             again.ms / 1e3
         );
     }
+    if held.place_cut > 0 {
+        println!(
+            "{} items after a put-down lost what lay on the place before it",
+            held.place_cut
+        );
+    }
     if steps.claimed_cut > 0 {
         println!(
             "{} items lost pieces that other objects' items claim",
