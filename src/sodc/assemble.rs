@@ -223,7 +223,7 @@ pub fn assemble(set: &TrackSet, c: &Clustering, params: &AssembleParams) -> Resu
                 });
             }
             if params.piece_gap > 0.0 {
-                let cell = (params.piece_gap * w.max(h) as f64).round().max(1.0) as u32;
+                let cell = piece_cell(params.piece_gap, (w, h));
                 for c in &mut candidates {
                     keep_main_pieces(&mut c.merged, cell, params.min_piece_fraction);
                 }
@@ -415,6 +415,12 @@ struct Candidate {
     merged: Mask,
     support: u32,
     units: u32,
+}
+
+/// Side in pixels of the cells that pieces of a mask join within: `piece_gap` of the frame's
+/// longer side, at least 1.
+pub(crate) fn piece_cell(piece_gap: f64, (width, height): (u32, u32)) -> u32 {
+    ((piece_gap * width.max(height) as f64).round() as u32).max(1)
 }
 
 /// Clears the minor pieces of `m`: set pixels are binned into `cell`×`cell` cells, cells that

@@ -28,7 +28,7 @@ use imageproc::morphology::open;
 use imageproc::region_labelling::{Connectivity, connected_components};
 use serde::{Deserialize, Serialize};
 
-use super::assemble::{DatasetItem, ObjectFrameStats, keep_main_pieces, series_of};
+use super::assemble::{DatasetItem, ObjectFrameStats, keep_main_pieces, piece_cell, series_of};
 use super::cluster::Clustering;
 use super::track::{TrackPoint, TrackSet};
 use crate::primitives::{BBox, CocoRle, Mask, Side};
@@ -140,6 +140,11 @@ impl Default for HoldParams {
 }
 
 impl HoldParams {
+    /// `max_diff` as the limit [`changed`] takes: a sum of absolute RGB channel differences.
+    fn diff_limit(&self) -> u32 {
+        (self.max_diff * 255.0 * 3.0).round() as u32
+    }
+
     pub fn validate(&self) -> Result<()> {
         crate::util::ensure_fractions(
             "hold",
@@ -655,6 +660,30 @@ const PART_INSIDE: f32 = 0.7;
 /// Radius of the opening that clears a footprint of camera-shake outlines (see [`footprints`]).
 const OPEN_RADIUS: u8 = 2;
 
+/// The place around a box: grown on each side by `lift_margin` of its longer side, within the
+/// frame.
+fn place_region(b: &BBox, p: &HoldParams, (width, height): (u32, u32)) -> BBox {
+    b.expand(p.lift_margin * b.width().max(b.height()))
+        .clamp(width as f32, height as f32)
+}
+
+/// The newest frame in `start..before` with an item of the object (`ids`, in frame order) clear
+/// of `region`: the place was empty then, before the object's items entered it.
+fn empty_before(
+    items: &[DatasetItem],
+    ids: &[usize],
+    before: u32,
+    start: u32,
+    region: &BBox,
+) -> Option<u32> {
+    ids.iter()
+        .rev()
+        .map(|&i| &items[i])
+        .find(|it| it.frame < before && it.bbox.intersection(region) <= 0.0)
+        .map(|it| it.frame)
+        .filter(|&f| f >= start)
+}
+
 /// One place to look for an object's footprint: where it lay at frame `at` (0, before its first
 /// items; the last frame, after its last), shown by the frames `empty` (place empty, searched in
 /// order) within `region` around `anchor`.
@@ -702,10 +731,7 @@ where
         return Ok((Vec::new(), 0));
     }
     let end = num_frames - 1;
-    let region_of = |b: &BBox| {
-        b.expand(p.lift_margin * b.width().max(b.height()))
-            .clamp(width as f32, height as f32)
-    };
+    let region_of = |b: &BBox| place_region(b, p, (width, height));
     // Per object and kind (lift, put-down), the places to try in order; the first that gives
     // an anchor is kept.
     let mut places: Vec<(bool, Vec<Place>)> = Vec::new();
@@ -789,15 +815,7 @@ where
                 let (b, a) = (g.bbox, g.frame);
                 let region = region_of(&b);
                 let start = a.saturating_sub(p.lift_search).max(2);
-                // The place was empty before the object's items entered the region.
-                let entered = ids
-                    .iter()
-                    .rev()
-                    .map(|&i| &items[i])
-                    .find(|it| it.frame < a && it.bbox.intersection(&region) <= 0.0)
-                    .map(|it| it.frame)
-                    .filter(|&f| f >= start);
-                if let Some(entered) = entered {
+                if let Some(entered) = empty_before(items, ids, a, start, &region) {
                     downs.push(Place {
                         item: ids[k],
                         anchor: b,
@@ -999,8 +1017,8 @@ where
     if !p.enabled {
         return Ok(HoldStats::default());
     }
-    let cell = ((piece_gap * width.max(height) as f64).round() as u32).max(1);
-    let limit = (p.max_diff * 255.0 * 3.0).round() as u32;
+    let cell = piece_cell(piece_gap, (width, height));
+    let limit = p.diff_limit();
     let stray = strays(items, &grasps.spans(), p);
     if let Some(stats) = stats.as_deref_mut() {
         for &i in &stray {
@@ -1197,8 +1215,8 @@ where
     if !p.enabled || p.place_cut <= 0.0 || p.lift_search == 0 {
         return Ok(0);
     }
-    let cell = ((piece_gap * width.max(height) as f64).round() as u32).max(1);
-    let limit = (p.max_diff * 255.0 * 3.0).round() as u32;
+    let cell = piece_cell(piece_gap, (width, height));
+    let limit = p.diff_limit();
     // (item, empty frame, the grasp's last seed) of each item to test.
     let mut jobs: Vec<(usize, u32, &GraspEnd)> = Vec::new();
     for ids in &series_of(items) {
@@ -1218,19 +1236,9 @@ where
             .map(|s| s.frame)
             .min()
             .unwrap_or(u32::MAX);
-        let region = g
-            .bbox
-            .expand(p.lift_margin * g.bbox.width().max(g.bbox.height()))
-            .clamp(width as f32, height as f32);
+        let region = place_region(&g.bbox, p, (width, height));
         let start = g.frame.saturating_sub(p.lift_search);
-        let Some(empty) = ids
-            .iter()
-            .rev()
-            .map(|&i| &items[i])
-            .find(|it| it.frame < g.frame && it.bbox.intersection(&region) <= 0.0)
-            .map(|it| it.frame)
-            .filter(|&f| f >= start)
-        else {
+        let Some(empty) = empty_before(items, ids, g.frame, start, &region) else {
             continue;
         };
         for &i in ids {
