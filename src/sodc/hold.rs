@@ -1785,9 +1785,9 @@ mod tests {
         items[1] = at(1, [44.0, 44.0, 64.0, 64.0]);
         assert_eq!(frames_of(&items, &HoldParams::default()), vec![6, 7]);
         // No still item (the trackers had it only in motion, frames 8–10 too short): no place.
-        for f in 0..6 {
+        for (f, it) in items.iter_mut().enumerate().take(6) {
             let x = 40.0 + 4.0 * f as f32;
-            items[f] = at(f as u32, [x, 40.0, x + 20.0, 60.0]);
+            *it = at(f as u32, [x, 40.0, x + 20.0, 60.0]);
         }
         assert!(frames_of(&items, &HoldParams::default()).is_empty());
     }
