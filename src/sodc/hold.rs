@@ -372,6 +372,11 @@ fn strays(items: &[DatasetItem], spans: &[(u32, u32, u32)], p: &HoldParams) -> B
     if p.stray_share <= 0.0 {
         return out;
     }
+    // The place around a resting item's box, and whether an item is away from it.
+    let place_of = |b: BBox| b.expand(p.stray_margin * b.width().max(b.height()));
+    let away = |it: &DatasetItem, place: &BBox| {
+        it.bbox.intersection(place) < p.stray_share * it.bbox.area()
+    };
     for ids in &series_of(items) {
         let label = items[ids[0]].label;
         let mut own: Vec<(u32, u32)> = spans
@@ -396,16 +401,13 @@ fn strays(items: &[DatasetItem], spans: &[(u32, u32, u32)], p: &HoldParams) -> B
                 .map(|j| &items[ids[j]])
                 .filter(|it| it.frame < first);
             if let Some(rest) = rest {
-                let b = rest.bbox;
-                let place = b.expand(p.stray_margin * b.width().max(b.height()));
+                let place = place_of(rest.bbox);
                 let before = first.saturating_sub(p.stray_settle);
-                let away = ids.iter().copied().filter(|&i| {
-                    let it = &items[i];
-                    it.frame < before
-                        && it.bbox.intersection(&place) < p.stray_share * it.bbox.area()
-                });
                 let n = out.len();
-                out.extend(away);
+                out.extend(ids.iter().copied().filter(|&i| {
+                    let it = &items[i];
+                    it.frame < before && away(it, &place)
+                }));
                 tracing::debug!(label, first, place = ?place, strays = out.len() - n, "rest place");
             }
         }
@@ -421,15 +423,12 @@ fn strays(items: &[DatasetItem], spans: &[(u32, u32, u32)], p: &HoldParams) -> B
             else {
                 continue;
             };
-            let b = down.bbox;
-            let place = b.expand(p.stray_margin * b.width().max(b.height()));
-            let away =
-                |it: &DatasetItem| it.bbox.intersection(&place) < p.stray_share * it.bbox.area();
+            let place = place_of(down.bbox);
             let settle = last.saturating_add(p.stray_settle);
             let settled = (last + 1..=settle).all(|f| {
                 ids.iter()
                     .map(|&i| &items[i])
-                    .any(|it| it.frame == f && !away(it))
+                    .any(|it| it.frame == f && !away(it, &place))
             });
             tracing::debug!(label, first, last, next, settled, place = ?place, "put-down place");
             if !settled {
@@ -437,7 +436,7 @@ fn strays(items: &[DatasetItem], spans: &[(u32, u32, u32)], p: &HoldParams) -> B
             }
             out.extend(ids.iter().copied().filter(|&i| {
                 let it = &items[i];
-                it.frame > settle && it.frame < next && away(it)
+                it.frame > settle && it.frame < next && away(it, &place)
             }));
         }
     }
@@ -965,7 +964,9 @@ fn anchor_of(
     // The place against each frame with it empty whose region stays put over two more frames
     // (no hand passing through), until one lies wholly inside the region: a hand or arm at its
     // edge still counts as a change there, and another frame is clear of it.
-    let footprint = |f: u32, whole_only: bool| -> Option<DatasetItem> {
+    // Each result says whether it is final: a seed's clean anchor grown to the whole footprint,
+    // or any anchor of a place without a seed (or with `clean_seeds` off).
+    let footprint = |f: u32| -> Option<(DatasetItem, bool)> {
         let (a, z, z2) = (crop(pl.at)?, crop(f)?, crop((f as i64 + pl.step) as u32)?);
         if n_changed(z, z2) * 50 > n {
             tracing::debug!(label = it.label, at = pl.at, f, "region not steady");
@@ -1005,30 +1006,22 @@ fn anchor_of(
             let clean = crop(gr.frame)
                 .filter(|_| p.clean_seeds)
                 .and_then(|held| clean_seed(sm, &g, a, held, pl.region, cell, limit));
-            let (frame, bbox, mask) = match clean {
-                Some((b, m, w)) if w || !whole_only => (pl.at, b, m),
-                _ if whole_only => return None,
-                _ => (gr.frame, gr.bbox, gr.mask.clone()),
+            let (frame, bbox, mask, whole) = match clean {
+                Some((b, m, w)) => (pl.at, b, m, w),
+                None => (gr.frame, gr.bbox, gr.mask.clone(), !p.clean_seeds),
             };
-            tracing::debug!(label = it.label, frame, ?bbox, "seed anchor");
-            return Some(DatasetItem {
+            tracing::debug!(label = it.label, frame, ?bbox, whole, "seed anchor");
+            let anchor = DatasetItem {
                 frame,
                 label: it.label,
                 bbox,
                 mask,
                 support: it.support,
                 score: it.score,
-            });
+            };
+            return Some((anchor, whole));
         }
-        let mut m = Mask::new(width, height);
-        for (x, y, v) in g.enumerate_pixels() {
-            if v.0[0] > 0 {
-                m.set(x0 + x, y0 + y, true);
-            }
-        }
-        // Other changes in the region (a neighbour the hand moved, the arm) are pieces of their
-        // own; the place is the piece under the anchor.
-        keep_pieces_touching(&mut m, pl.region, cell, &pl.anchor);
+        let m = footprint_piece(&g, pl.region, (width, height), cell, &pl.anchor);
         let bbox = m.bbox()?;
         let cut = cut_by_region(&bbox, pl.region, (width, height));
         let ok = !cut && bbox.intersection(&pl.anchor) > 0.0 && 2 * m.area() >= item_area;
@@ -1042,21 +1035,51 @@ fn anchor_of(
             ?bbox,
             "footprint"
         );
-        ok.then(|| DatasetItem {
-            frame: pl.at,
-            label: it.label,
-            bbox,
-            mask: m.to_coco(),
-            support: it.support,
-            score: it.score,
+        ok.then(|| {
+            let anchor = DatasetItem {
+                frame: pl.at,
+                label: it.label,
+                bbox,
+                mask: m.to_coco(),
+                support: it.support,
+                score: it.score,
+            };
+            (anchor, true)
         })
     };
-    // A seed's place: a frame whose footprint shows the whole object first, then any.
-    let whole = match pl.seed {
-        Some(_) if p.clean_seeds => pl.empty.iter().find_map(|&f| footprint(f, true)),
-        _ => None,
-    };
-    Ok(whole.or_else(|| pl.empty.iter().find_map(|&f| footprint(f, false))))
+    // The first final anchor, else the first: a seed's place takes a frame whose footprint
+    // shows the whole object before any other, in one pass over the empty frames.
+    let mut first = None;
+    for &f in &pl.empty {
+        if let Some((anchor, whole)) = footprint(f) {
+            if whole {
+                return Ok(Some(anchor));
+            }
+            first.get_or_insert(anchor);
+        }
+    }
+    Ok(first)
+}
+
+/// The changed pixels `moved` of `region` (opened, see [`footprints`]) as a frame-size mask,
+/// kept to the pieces touching `b`: other changes in the region (a neighbour the hand moved,
+/// the arm) are pieces of their own, and the place is the piece under the anchor.
+fn footprint_piece(
+    moved: &GrayImage,
+    region: PixelBox,
+    (width, height): (u32, u32),
+    cell: u32,
+    b: &BBox,
+) -> Mask {
+    let (x0, y0, _, _) = region;
+    let mut m = Mask::new(width, height);
+    for (x, y, v) in moved.enumerate_pixels() {
+        if v.0[0] > 0 {
+            m.set(x0 + x, y0 + y, true);
+        }
+    }
+    keep_pieces_touching(&mut m, region, cell, b);
+    m
 }
 
 /// Whether `b` is cut by the edge of `region` inside the frame: the region missed part of the
@@ -1112,14 +1135,8 @@ fn clean_seed(
     // The seed often shows only the part of the object the hand left in view; the footprint
     // around it is the whole object, when it is one piece inside the region that holds the
     // clean seed and is not much larger.
-    let mut f = Mask::new(seed.width(), seed.height());
-    for (x, y, v) in moved.enumerate_pixels() {
-        if v.0[0] > 0 {
-            f.set(x0 + x, y0 + y, true);
-        }
-    }
-    keep_pieces_touching(&mut f, region, cell, &bbox);
     let (fw, fh) = (seed.width(), seed.height());
+    let f = footprint_piece(moved, region, (fw, fh), cell, &bbox);
     let whole = f.bbox().filter(|fb| {
         let cut = cut_by_region(fb, region, (fw, fh));
         let inside = f.intersection_area(&m).unwrap_or(0) as f64;
@@ -1140,15 +1157,8 @@ fn clean_seed(
     });
     match whole {
         Some(_) => {
-            let (bx0, by0, bx1, by1) = pixel_box(&bbox, fw, fh);
-            for y in by0..by1 {
-                for x in bx0..bx1 {
-                    if m.get(x, y) {
-                        f.set(x, y, true);
-                    }
-                }
-            }
-            Some((f.bbox()?, f.to_coco(), true))
+            let u = f.or(&m).ok()?;
+            Some((u.bbox()?, u.to_coco(), true))
         }
         None => Some((bbox, m.to_coco(), false)),
     }
