@@ -120,6 +120,22 @@ pub struct HoldParams {
     /// 0.939 / 0.877 → 0.941 / 0.902, demo 2 0.954 / 0.928 → 0.958 / 0.945, no scene down.
     /// Off: the seed, fingers and all, is the only anchor.
     pub clean_seeds: bool,
+    /// A shrunk item's reference need not outlast it when no other object's item lies mostly
+    /// inside the reference's box, in the reference's frame or the item's: the longer-run
+    /// rule (see [`HoldParams::max_shrink`]) guards against a box merged with a neighbour,
+    /// and without a neighbour there is none to merge with (freeform/1's object 1: a part of
+    /// it for 9 frames, fully visible, after the whole for 5). Off: the run rule always holds.
+    pub lone_refs: bool,
+    /// An object whose first item is still but is a part of the first grasp's first seed
+    /// (its box inside the seed's, under `max_shrink` of its pixels) gets the lift footprint
+    /// too, at frame 0: the trackers kept a part of the resting object from the start
+    /// (partial/1's object 0, 16 frames). Off: only objects whose first item is in the hand.
+    pub lift_parts: bool,
+    /// A shrunk item is also tested against the nearest anchor (a footprint or a grasp's seed
+    /// on its place) on either side at any distance, not only within `lookback`, and takes
+    /// the reference with the most unchanged pixels rather than the highest share: a still
+    /// part near the item is a reference too, and the fuller one is the object.
+    pub anchor_refs: bool,
 }
 
 impl Default for HoldParams {
@@ -150,6 +166,9 @@ impl Default for HoldParams {
             // (mean 0.937 / 0.927); 0.02 cuts more items, item box IoU 0.804 against 0.801.
             place_cut: 0.02,
             clean_seeds: true,
+            lone_refs: true,
+            lift_parts: true,
+            anchor_refs: true,
         }
     }
 }
@@ -275,6 +294,10 @@ fn plan(
     p: &HoldParams,
 ) -> Vec<Gap> {
     let mut out = Vec::new();
+    let mut by_frame: HashMap<u32, Vec<usize>> = HashMap::new();
+    for (i, it) in items.iter().enumerate() {
+        by_frame.entry(it.frame).or_default().push(i);
+    }
     for ids in &series_of(items) {
         let label = items[ids[0]].label;
         // For each position k (items before = ids[..k]), the still reference looking back ...
@@ -310,11 +333,15 @@ fn plan(
             }
         }
         if p.max_shrink > 0.0 {
-            out.extend(shrunk(items, ids, anchors, p));
+            out.extend(shrunk(items, ids, anchors, &by_frame, p));
         }
     }
     out
 }
+
+/// Share of another object's item box inside a reference's box for it to count as holding
+/// that neighbour (see [`HoldParams::lone_refs`]).
+const NEIGHBOUR_SHARE: f32 = 0.5;
 
 /// The shrunk items of one object's items `ids`, each with the nearest still item on either
 /// side whose box holds it and is larger by the factor.
@@ -322,8 +349,19 @@ fn shrunk(
     items: &[DatasetItem],
     ids: &[usize],
     anchors: &BTreeSet<usize>,
+    by_frame: &HashMap<u32, Vec<usize>>,
     p: &HoldParams,
 ) -> Vec<Gap> {
+    let label = items[ids[0]].label;
+    // Whether another object's item lies mostly inside the box in that frame.
+    let holds_other = |b: &BBox, frame: u32| {
+        by_frame.get(&frame).is_some_and(|v| {
+            v.iter().any(|&o| {
+                let o = &items[o];
+                o.label != label && o.bbox.intersection(b) >= NEIGHBOUR_SHARE * o.bbox.area()
+            })
+        })
+    };
     let still: Vec<bool> = (0..ids.len())
         .map(|j| is_still(items, ids, j, -1, anchors, p) || is_still(items, ids, j, 1, anchors, p))
         .collect();
@@ -340,7 +378,11 @@ fn shrunk(
     let holds = |k: usize, j: usize| {
         let (it, r) = (&items[ids[k]].bbox, &items[ids[j]].bbox);
         still[j]
-            && (anchors.contains(&ids[j]) || run[j] >= run[k])
+            && (anchors.contains(&ids[j])
+                || run[j] >= run[k]
+                || (p.lone_refs
+                    && !holds_other(r, items[ids[j]].frame)
+                    && !holds_other(r, items[ids[k]].frame)))
             && it.area() < p.max_shrink * r.area()
             && it.intersection(r) >= 0.9 * it.area()
     };
@@ -350,7 +392,19 @@ fn shrunk(
             .rev()
             .find(|&j| holds(k, j));
         let after = (k + 1..(k + 1 + p.lookback).min(ids.len())).find(|&j| holds(k, j));
-        let refs: Vec<usize> = before.into_iter().chain(after).map(|j| ids[j]).collect();
+        let mut refs: Vec<usize> = before.into_iter().chain(after).map(|j| ids[j]).collect();
+        if p.anchor_refs {
+            // The nearest anchor on either side that holds the item, at any distance.
+            let a_before = (0..k)
+                .rev()
+                .find(|&j| anchors.contains(&ids[j]) && holds(k, j));
+            let a_after = (k + 1..ids.len()).find(|&j| anchors.contains(&ids[j]) && holds(k, j));
+            for j in a_before.into_iter().chain(a_after) {
+                if !refs.contains(&ids[j]) {
+                    refs.push(ids[j]);
+                }
+            }
+        }
         if !refs.is_empty() {
             let it = &items[ids[k]];
             out.push(Gap {
@@ -774,6 +828,31 @@ where
     // an anchor is kept.
     let mut places: Vec<(bool, Vec<Place>)> = Vec::new();
     let none = BTreeSet::new();
+    // Whether an item's mask lies inside a seed's (`PART_INSIDE`) with under `max_shrink` of
+    // its pixels. Masks, not boxes: a seed's box also holds the fingers in it.
+    let is_part = |it: &DatasetItem, g: &GraspEnd| -> Result<bool> {
+        let m = Mask::from_coco(&it.mask)
+            .with_context(|| format!("item of object {} frame {}", it.label, it.frame))?;
+        let s = Mask::from_coco(&g.mask)
+            .with_context(|| format!("seed of object {} frame {}", g.label, g.frame))?;
+        let a = m.area() as f32;
+        Ok(a > 0.0
+            && a < p.max_shrink * s.area() as f32
+            && m.intersection_area(&s)? as f32 >= PART_INSIDE * a)
+    };
+    // The same at a lift, with the item's box inside the seed's: the item lies on the place
+    // frames before the seed, and a part of an object with gaps in it (partial/1's object 0)
+    // need not cover the same pixels as the seed, which holds fingers and misses pieces.
+    let lift_part = |it: &DatasetItem, g: &GraspEnd| -> Result<bool> {
+        let m = Mask::from_coco(&it.mask)
+            .with_context(|| format!("item of object {} frame {}", it.label, it.frame))?;
+        let s = Mask::from_coco(&g.mask)
+            .with_context(|| format!("seed of object {} frame {}", g.label, g.frame))?;
+        let a = m.area() as f32;
+        Ok(a > 0.0
+            && a < p.max_shrink * s.area() as f32
+            && it.bbox.intersection(&g.bbox) >= PART_INSIDE * it.bbox.area())
+    };
     for ids in &series_of(items) {
         let (first, last) = (&items[ids[0]], &items[ids[ids.len() - 1]]);
         let has_item_at = |f: u32| ids.iter().any(|&i| items[i].frame == f);
@@ -811,6 +890,41 @@ where
                     seed,
                 });
             }
+        } else if p.lift_parts && p.max_shrink > 0.0 {
+            // A still first item that is a part of the first grasp's first seed: the trackers
+            // kept a part of the resting object from the start. Its footprint at frame 0,
+            // shown by the place emptied after that grasp, anchors the whole object.
+            let grasp = grasps
+                .starts
+                .iter()
+                .filter(|g| g.label == first.label && g.frame > first.frame)
+                .min_by_key(|g| g.frame);
+            let part = match grasp {
+                Some(g) => lift_part(first, g)?,
+                None => false,
+            };
+            if let (true, Some(g)) = (part, grasp) {
+                let region = region_of(&first.bbox);
+                let stop = (g.frame + p.lift_search).min(end - 2);
+                let moved = ids
+                    .iter()
+                    .map(|&i| &items[i])
+                    .find(|it| it.frame > g.frame && it.bbox.intersection(&region) <= 0.0)
+                    .map(|it| it.frame)
+                    .filter(|&f| f <= stop);
+                tracing::debug!(label = first.label, seed = g.frame, ?moved, "lift part");
+                if let Some(moved) = moved {
+                    lifts.push(Place {
+                        item: ids[0],
+                        anchor: first.bbox,
+                        region: pixel_box(&region, width, height),
+                        at: 0,
+                        empty: (moved..=stop).collect(),
+                        step: 2,
+                        seed: None,
+                    });
+                }
+            }
         }
         places.push((true, lifts));
         let k = ids.len() - 1;
@@ -826,17 +940,7 @@ where
         // they let go of (distractors/0's object 2: the bracket without its plate for the
         // last 13 frames). Masks, not boxes: a seed's box also holds the fingers in it.
         let part = match grasp {
-            Some(g) if p.max_shrink > 0.0 && last.frame > g.frame => {
-                let m = Mask::from_coco(&last.mask).with_context(|| {
-                    format!("item of object {} frame {}", last.label, last.frame)
-                })?;
-                let s = Mask::from_coco(&g.mask)
-                    .with_context(|| format!("seed of object {} frame {}", g.label, g.frame))?;
-                let a = m.area() as f32;
-                a > 0.0
-                    && a < p.max_shrink * s.area() as f32
-                    && m.intersection_area(&s)? as f32 >= PART_INSIDE * a
-            }
+            Some(g) if p.max_shrink > 0.0 && last.frame > g.frame => is_part(last, g)?,
             _ => false,
         };
         if moving || part {
@@ -1273,7 +1377,7 @@ where
     let mut added = Vec::new();
     let mut restored: Vec<(usize, DatasetItem)> = Vec::new();
     for g in &gaps {
-        let mut best: Option<(f64, Mask, usize)> = None;
+        let mut best: Option<(f64, Mask, usize, f64)> = None;
         for &r in &g.refs {
             let rf = items[r].frame;
             let (Some(now), Some(then)) = (crops.get(&(g.frame, r)), crops.get(&(rf, r))) else {
@@ -1306,8 +1410,14 @@ where
                 continue;
             }
             let share = same as f64 / total as f64;
-            if share >= p.min_unchanged as f64 && best.as_ref().is_none_or(|b| share > b.0) {
-                best = Some((share, kept, r));
+            // A shrunk item takes the reference with the most unchanged pixels: the fuller one.
+            let score = if p.anchor_refs && g.replace.is_some() {
+                same as f64
+            } else {
+                share
+            };
+            if share >= p.min_unchanged as f64 && best.as_ref().is_none_or(|b| score > b.3) {
+                best = Some((share, kept, r, score));
             }
         }
         tracing::debug!(
@@ -1318,7 +1428,7 @@ where
             share = best.as_ref().map(|b| b.0),
             "gap"
         );
-        let Some((share, mut kept, r)) = best else {
+        let Some((share, mut kept, r, _)) = best else {
             continue;
         };
         keep_main_pieces(&mut kept, cell, 0.5);
@@ -2313,5 +2423,140 @@ mod tests {
             let x1 = if (3..=8).contains(&f) { 30.0 } else { 36.0 };
             assert_eq!(b, BBox::new(20.0, 16.0, x1, 28.0), "frame {f}");
         }
+    }
+
+    #[test]
+    fn a_shrunk_item_takes_a_shorter_lived_reference_only_without_a_neighbour_in_it() {
+        // Frames 0–4: the whole object. 5–14: its left quarter, a longer run than the whole's.
+        let frames: Vec<RgbImage> = (0..15).map(|_| frame(true, None)).collect();
+        let part = [OBJ[0], OBJ[1], OBJ[0] + 4.0, OBJ[3]];
+        let object: Vec<DatasetItem> = (0..5)
+            .map(|f| item(f, OBJ))
+            .chain((5..15).map(|f| item(f, part)))
+            .collect();
+        let whole = BBox::new(OBJ[0], OBJ[1], OBJ[2], OBJ[3]);
+        let later = |items: &[DatasetItem]| -> Vec<BBox> {
+            items
+                .iter()
+                .filter(|i| i.label == 0 && i.frame >= 5)
+                .map(|i| i.bbox)
+                .collect()
+        };
+        // Alone: every part is restored to the whole.
+        let mut items = object.clone();
+        let st = run(&mut items, &frames);
+        assert_eq!((st.shrunk, st.restored), (10, 10));
+        assert_eq!(later(&items), vec![whole; 10]);
+        // With the run rule alone, the shorter-lived whole box replaces nothing.
+        let mut items = object.clone();
+        let st = run_with(
+            &mut items,
+            &frames,
+            &HoldParams {
+                lone_refs: false,
+                ..Default::default()
+            },
+        );
+        assert_eq!((st.shrunk, st.restored), (0, 0));
+        assert_eq!(
+            later(&items),
+            object[5..].iter().map(|i| i.bbox).collect::<Vec<_>>()
+        );
+        // Another object's item inside the whole box (the trackers' merge of two neighbours):
+        // the run rule holds again.
+        let neighbour = (0..15).map(|f| DatasetItem {
+            label: 1,
+            ..item(f, [OBJ[0] + 8.0, OBJ[1], OBJ[2], OBJ[3]])
+        });
+        let mut items: Vec<DatasetItem> = object.iter().cloned().chain(neighbour).collect();
+        let st = run(&mut items, &frames);
+        assert_eq!((st.shrunk, st.restored), (0, 0));
+        assert_eq!(
+            later(&items),
+            object[5..].iter().map(|i| i.bbox).collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn a_still_first_item_that_is_part_of_the_lift_seed_gets_the_footprint_at_frame_0() {
+        // 128×96: the object rests at (20, 16) for frames 0–14 and is carried off to the right
+        // from frame 15. Its items at rest are its left half; the grasp's first seed (frame
+        // 14) holds the whole object and a finger right of it.
+        let (w, h) = (WIDE_W, WIDE_H);
+        let frames: Vec<RgbImage> = (0..22u32)
+            .map(|f| wide_frame(if f <= 14 { 20 } else { 60 + 4 * (f - 15) }))
+            .collect();
+        let first: Vec<DatasetItem> = (0..15u32)
+            .map(|f| wide_item(f, [20.0, 16.0, 28.0, 28.0]))
+            .chain((15..22u32).map(|f| {
+                let x = 60.0 + 4.0 * (f - 15) as f32;
+                wide_item(f, [x, 16.0, x + 16.0, 28.0])
+            }))
+            .collect();
+        let mut seed = Mask::from_box(w, h, &BBox::new(20.0, 16.0, 36.0, 28.0));
+        for y in 18..26 {
+            for x in 36..40 {
+                seed.set(x, y, true);
+            }
+        }
+        let grasps = Grasps {
+            starts: vec![GraspEnd {
+                label: 0,
+                frame: 14,
+                bbox: seed.bbox().unwrap(),
+                mask: seed.to_coco(),
+            }],
+            ends: vec![GraspEnd {
+                label: 0,
+                frame: 21,
+                bbox: first[21].bbox,
+                mask: first[21].mask.clone(),
+            }],
+        };
+        let go = |p: &HoldParams| {
+            let mut items = first.clone();
+            let st = hold_from_frames(
+                &mut items,
+                &grasps,
+                None,
+                22,
+                (w, h),
+                0.02,
+                0.7,
+                |need| Ok(stream(&frames, need)),
+                p,
+            )
+            .unwrap();
+            let rest: Vec<BBox> = {
+                let mut v: Vec<&DatasetItem> = items.iter().filter(|i| i.frame < 15).collect();
+                v.sort_by_key(|i| i.frame);
+                v.iter().map(|i| i.bbox).collect()
+            };
+            (st.lift_footprints, rest)
+        };
+        let (whole, half) = (
+            BBox::new(20.0, 16.0, 36.0, 28.0),
+            BBox::new(20.0, 16.0, 28.0, 28.0),
+        );
+        // The footprint anchors frame 0, and every part at rest, beyond `lookback` (10) too,
+        // is restored from it.
+        let (lifts, rest) = go(&HoldParams::default());
+        assert_eq!(lifts, 1);
+        assert_eq!(rest, vec![whole; 15]);
+        // Without the anchor at any distance: frames 11–14 keep the part.
+        let (lifts, rest) = go(&HoldParams {
+            anchor_refs: false,
+            ..Default::default()
+        });
+        assert_eq!(lifts, 1);
+        let mut want = vec![whole; 11];
+        want.extend([half; 4]);
+        assert_eq!(rest, want);
+        // Off: no footprint, the parts stay.
+        let (lifts, rest) = go(&HoldParams {
+            lift_parts: false,
+            ..Default::default()
+        });
+        assert_eq!((lifts, rest), (0, vec![half; 15]));
     }
 }
