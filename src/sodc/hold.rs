@@ -369,7 +369,8 @@ fn shrunk(
     // `stable_iou` with it. A reference must last at least as long as the item it replaces:
     // the trackers also merge a resting object with its neighbour for a while, and a long run
     // of a smaller box is then the object and the short larger one the mistake. Anchors (a
-    // grasp's seed on its place, checked against the empty place) need not.
+    // grasp's seed on its place, checked against the empty place) need not, nor, with
+    // `lone_refs`, a reference whose box holds no other object's item.
     let run: Vec<usize> = (0..ids.len())
         .map(|k| {
             1 + steady(items, ids, k, -1, ids.len(), p) + steady(items, ids, k, 1, ids.len(), p)
@@ -828,30 +829,23 @@ where
     // an anchor is kept.
     let mut places: Vec<(bool, Vec<Place>)> = Vec::new();
     let none = BTreeSet::new();
-    // Whether an item's mask lies inside a seed's (`PART_INSIDE`) with under `max_shrink` of
-    // its pixels. Masks, not boxes: a seed's box also holds the fingers in it.
-    let is_part = |it: &DatasetItem, g: &GraspEnd| -> Result<bool> {
+    // Whether an item is a part of a seed: under `max_shrink` of its pixels, with its mask
+    // inside the seed's (`PART_INSIDE`; masks, not boxes: a seed's box also holds the fingers),
+    // or, `by_box`, its box inside the seed's. At a lift the item lies on the place frames
+    // before the seed, and a part of an object with gaps in it (partial/1's object 0) need not
+    // cover the same pixels as the seed, which holds fingers and misses pieces.
+    let is_part = |it: &DatasetItem, g: &GraspEnd, by_box: bool| -> Result<bool> {
         let m = Mask::from_coco(&it.mask)
             .with_context(|| format!("item of object {} frame {}", it.label, it.frame))?;
         let s = Mask::from_coco(&g.mask)
             .with_context(|| format!("seed of object {} frame {}", g.label, g.frame))?;
         let a = m.area() as f32;
-        Ok(a > 0.0
-            && a < p.max_shrink * s.area() as f32
-            && m.intersection_area(&s)? as f32 >= PART_INSIDE * a)
-    };
-    // The same at a lift, with the item's box inside the seed's: the item lies on the place
-    // frames before the seed, and a part of an object with gaps in it (partial/1's object 0)
-    // need not cover the same pixels as the seed, which holds fingers and misses pieces.
-    let lift_part = |it: &DatasetItem, g: &GraspEnd| -> Result<bool> {
-        let m = Mask::from_coco(&it.mask)
-            .with_context(|| format!("item of object {} frame {}", it.label, it.frame))?;
-        let s = Mask::from_coco(&g.mask)
-            .with_context(|| format!("seed of object {} frame {}", g.label, g.frame))?;
-        let a = m.area() as f32;
-        Ok(a > 0.0
-            && a < p.max_shrink * s.area() as f32
-            && it.bbox.intersection(&g.bbox) >= PART_INSIDE * it.bbox.area())
+        let inside = if by_box {
+            it.bbox.intersection(&g.bbox) >= PART_INSIDE * it.bbox.area()
+        } else {
+            m.intersection_area(&s)? as f32 >= PART_INSIDE * a
+        };
+        Ok(a > 0.0 && a < p.max_shrink * s.area() as f32 && inside)
     };
     for ids in &series_of(items) {
         let (first, last) = (&items[ids[0]], &items[ids[ids.len() - 1]]);
@@ -900,7 +894,7 @@ where
                 .filter(|g| g.label == first.label && g.frame > first.frame)
                 .min_by_key(|g| g.frame);
             let part = match grasp {
-                Some(g) => lift_part(first, g)?,
+                Some(g) => is_part(first, g, true)?,
                 None => false,
             };
             if let (true, Some(g)) = (part, grasp) {
@@ -935,12 +929,11 @@ where
             .filter(|g| g.label == last.label && g.frame + p.lift_search > last.frame)
             .max_by_key(|g| g.frame);
         let moving = last.frame < end && !is_still(items, ids, k, -1, &none, p);
-        // A still last item whose mask lies inside the grasp's last seed's (`PART_INSIDE`)
-        // and has under `max_shrink` of its pixels: the trackers kept a part of the object
-        // they let go of (distractors/0's object 2: the bracket without its plate for the
-        // last 13 frames). Masks, not boxes: a seed's box also holds the fingers in it.
+        // A still last item that is a part of the grasp's last seed (by masks): the trackers
+        // kept a part of the object they let go of (distractors/0's object 2: the bracket
+        // without its plate for the last 13 frames).
         let part = match grasp {
-            Some(g) if p.max_shrink > 0.0 && last.frame > g.frame => is_part(last, g)?,
+            Some(g) if p.max_shrink > 0.0 && last.frame > g.frame => is_part(last, g, false)?,
             _ => false,
         };
         if moving || part {
