@@ -82,6 +82,14 @@ pub struct HoldParams {
     /// that then followed object 2 were not strays: P / R 0.909 / 0.925 → 0.939 / 0.934).
     /// 0: stretches are never joined.
     pub grasp_switch: u32,
+    /// A seed at either end of a hand's run that comes more than this many frames after (before)
+    /// the seed next to it, its box apart from that seed's, is not the grasp's end: a hand that
+    /// let go rests by another object and a detector fires there. The oracle's false positives
+    /// 9–10 frames after a release, at another place, ended 10 of the 14 scenes' runs
+    /// (partial/1's object 2 lost its put-down anchor: 0.943 / 0.922 → 0.953 / 0.951). Not
+    /// 1: a hand carrying fast moves its seed off its own box in two frames (demo seed 1, put-down
+    /// seed at 103 after 101). 0: no seed is trimmed.
+    pub grasp_jump: u32,
     /// An item whose box has under this share of the area of a still item's box (within
     /// `lookback` items on either side) and lies inside it is *shrunk*: the trackers kept only
     /// part of a resting object, often when a track with a partial mask joined the vote. It is
@@ -157,6 +165,7 @@ impl Default for HoldParams {
             lift_margin: 1.0,
             grasp_gap: 10,
             grasp_switch: 3,
+            grasp_jump: 2,
             max_shrink: 0.8,
             stray_share: 0.8,
             stray_margin: 0.5,
@@ -657,7 +666,13 @@ impl Grasps {
 /// makes one run: it is cut where the seeds' object changes, and inside the run only seeds that
 /// joined an object mark a grasp's ends (noise seeds there are as often the empty hand leaving
 /// one object as the first touch of the next). Seeds without a hand side form their own runs.
-pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32, switch: u32) -> Result<Grasps> {
+pub fn grasps_of(
+    set: &TrackSet,
+    c: &Clustering,
+    max_gap: u32,
+    switch: u32,
+    jump: u32,
+) -> Result<Grasps> {
     let (w, h) = (set.video.width, set.video.height);
     let mut out = Grasps::default();
     if max_gap == 0 {
@@ -700,6 +715,7 @@ pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32, switch: u32) -> R
             .collect();
         mine.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.bbox.x0.total_cmp(&b.1.bbox.x0)));
         for r in mine.chunk_by(|a, b| b.0 <= a.0 + max_gap) {
+            let r = trim_jumps(r, jump);
             // The run's objects in order: (label, first and last seed index of its stretch).
             let mut stretches: Vec<(u32, usize, usize)> = Vec::new();
             for (i, s) in r.iter().enumerate() {
@@ -720,6 +736,27 @@ pub fn grasps_of(set: &TrackSet, c: &Clustering, max_gap: u32, switch: u32) -> R
         }
     }
     Ok(out)
+}
+
+/// A run of seeds (frame, point, …; in frame order) without the seed at either end that jumps
+/// away (see [`HoldParams::grasp_jump`]): the grasp's end is the seed next to it.
+fn trim_jumps<'a, T>(
+    r: &'a [(u32, &'a TrackPoint, T)],
+    jump: u32,
+) -> &'a [(u32, &'a TrackPoint, T)] {
+    let apart = |a: &(u32, &TrackPoint, T), b: &(u32, &TrackPoint, T)| {
+        jump > 0 && b.0 > a.0 + jump && a.1.bbox.intersection(&b.1.bbox) <= 0.0
+    };
+    let (mut lo, mut hi) = (0, r.len());
+    // One seed at each end, not more: a hand carrying fast past missed frames makes seeds
+    // apart from each other too.
+    if hi - lo > 1 && apart(&r[hi - 2], &r[hi - 1]) {
+        hi -= 1;
+    }
+    if hi - lo > 1 && apart(&r[lo], &r[lo + 1]) {
+        lo += 1;
+    }
+    &r[lo..hi]
 }
 
 /// Joins neighbouring stretches `(label, first, last)` (seed indices of one hand's run, in
@@ -2070,18 +2107,23 @@ mod tests {
         // (3); one when 5 frames are too few to change objects, of object 0 (one seed each:
         // the earlier).
         for switch in [0, HoldParams::default().grasp_switch] {
-            let g = grasps_of(&set, &c, 10, switch).unwrap();
+            let g = grasps_of(&set, &c, 10, switch, 0).unwrap();
             assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 40), (1, 15)]);
             assert_eq!(ends(&g.ends), vec![(0, 24), (0, 35), (1, 44), (1, 15)]);
         }
-        let g = grasps_of(&set, &c, 10, 6).unwrap();
+        // With `grasp_jump` (2), the runs' last seeds at 24 and 44 come 4 frames after the seed
+        // before, their boxes apart from its: the grasps end at 20 and 40.
+        let g = grasps_of(&set, &c, 10, 3, HoldParams::default().grasp_jump).unwrap();
+        assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 40), (1, 15)]);
+        assert_eq!(ends(&g.ends), vec![(0, 20), (0, 35), (1, 40), (1, 15)]);
+        let g = grasps_of(&set, &c, 10, 6, 0).unwrap();
         assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 15)]);
         assert_eq!(ends(&g.ends), vec![(0, 24), (0, 44), (1, 15)]);
-        let g = grasps_of(&set, &c, 10, 0).unwrap();
+        let g = grasps_of(&set, &c, 10, 0, 0).unwrap();
         let first = &g.starts[0];
         assert_eq!(first.bbox, BBox::new(10.0, 0.0, 14.0, 4.0));
         assert_eq!(Mask::from_coco(&first.mask).unwrap().area(), 16);
-        assert_eq!(grasps_of(&set, &c, 0, 0).unwrap(), Grasps::default());
+        assert_eq!(grasps_of(&set, &c, 0, 0, 0).unwrap(), Grasps::default());
     }
 
     #[test]
