@@ -887,7 +887,9 @@ where
     for ids in &series_of(items) {
         let (first, last) = (&items[ids[0]], &items[ids[ids.len() - 1]]);
         let has_item_at = |f: u32| ids.iter().any(|&i| items[i].frame == f);
-        let mut lifts = Vec::new();
+        // Where to search for the lift: (box around which, frame after which the place
+        // empties, the seed that anchors it if any).
+        let mut tries: Vec<(BBox, u32, Option<&GraspEnd>)> = Vec::new();
         if first.frame > 0 && !is_still(items, ids, 0, 1, &none, p) {
             // The first item, and the start of the earliest grasp that could have led to it.
             let grasp = grasps
@@ -896,31 +898,8 @@ where
                 .filter(|g| g.label == first.label && g.frame < first.frame + p.lift_search)
                 .filter(|g| !has_item_at(g.frame))
                 .min_by_key(|g| g.frame);
-            for (b, a, seed) in std::iter::once((first.bbox, first.frame, None))
-                .chain(grasp.map(|g| (g.bbox, g.frame, Some(g))))
-            {
-                let region = region_of(&b);
-                let stop = (a + p.lift_search).min(end - 2);
-                // The place is empty once the object's items have left the region.
-                let Some(moved) = ids
-                    .iter()
-                    .map(|&i| &items[i])
-                    .find(|it| it.frame > a && it.bbox.intersection(&region) <= 0.0)
-                    .map(|it| it.frame)
-                    .filter(|&f| f <= stop)
-                else {
-                    continue;
-                };
-                lifts.push(Place {
-                    item: ids[0],
-                    anchor: b,
-                    region: pixel_box(&region, width, height),
-                    at: 0,
-                    empty: (moved..=stop).collect(),
-                    step: 2,
-                    seed,
-                });
-            }
+            tries.push((first.bbox, first.frame, None));
+            tries.extend(grasp.map(|g| (g.bbox, g.frame, Some(g))));
         } else if p.lift_parts && p.max_shrink > 0.0 {
             // A still first item that is a part of the first grasp's first seed: the trackers
             // kept a part of the resting object from the start. Its footprint at frame 0,
@@ -930,32 +909,36 @@ where
                 .iter()
                 .filter(|g| g.label == first.label && g.frame > first.frame)
                 .min_by_key(|g| g.frame);
-            let part = match grasp {
-                Some(g) => is_part(first, g, true)?,
-                None => false,
-            };
-            if let (true, Some(g)) = (part, grasp) {
-                let region = region_of(&first.bbox);
-                let stop = (g.frame + p.lift_search).min(end - 2);
-                let moved = ids
-                    .iter()
-                    .map(|&i| &items[i])
-                    .find(|it| it.frame > g.frame && it.bbox.intersection(&region) <= 0.0)
-                    .map(|it| it.frame)
-                    .filter(|&f| f <= stop);
-                tracing::debug!(label = first.label, seed = g.frame, ?moved, "lift part");
-                if let Some(moved) = moved {
-                    lifts.push(Place {
-                        item: ids[0],
-                        anchor: first.bbox,
-                        region: pixel_box(&region, width, height),
-                        at: 0,
-                        empty: (moved..=stop).collect(),
-                        step: 2,
-                        seed: None,
-                    });
-                }
+            if let Some(g) = grasp
+                && is_part(first, g, true)?
+            {
+                tracing::debug!(label = first.label, seed = g.frame, "lift part");
+                tries.push((first.bbox, g.frame, None));
             }
+        }
+        let mut lifts = Vec::new();
+        for (b, a, seed) in tries {
+            let region = region_of(&b);
+            let stop = (a + p.lift_search).min(end - 2);
+            // The place is empty once the object's items have left the region.
+            let Some(moved) = ids
+                .iter()
+                .map(|&i| &items[i])
+                .find(|it| it.frame > a && it.bbox.intersection(&region) <= 0.0)
+                .map(|it| it.frame)
+                .filter(|&f| f <= stop)
+            else {
+                continue;
+            };
+            lifts.push(Place {
+                item: ids[0],
+                anchor: b,
+                region: pixel_box(&region, width, height),
+                at: 0,
+                empty: (moved..=stop).collect(),
+                step: 2,
+                seed,
+            });
         }
         places.push((true, lifts));
         let k = ids.len() - 1;
@@ -1694,6 +1677,23 @@ mod tests {
         DatasetItem::of_box(frame, b, (WIDE_W, WIDE_H), 3)
     }
 
+    /// A grasp's seed of object 0 in that scene: the object at (20, 16) and a finger, the
+    /// pixels `xs` × `ys`.
+    fn held_seed(frame: u32, xs: std::ops::Range<u32>, ys: std::ops::Range<u32>) -> GraspEnd {
+        let mut seed = Mask::from_box(WIDE_W, WIDE_H, &BBox::new(20.0, 16.0, 36.0, 28.0));
+        for y in ys {
+            for x in xs.clone() {
+                seed.set(x, y, true);
+            }
+        }
+        GraspEnd {
+            label: 0,
+            frame,
+            bbox: seed.bbox().unwrap(),
+            mask: seed.to_coco(),
+        }
+    }
+
     /// The frames `need` of `frames`, as a video reader yields them.
     fn stream(
         frames: &[RgbImage],
@@ -2394,19 +2394,8 @@ mod tests {
                 wide_item(f, [x, 16.0, x + 16.0, 28.0])
             })
             .collect();
-        let mut seed = Mask::from_box(w, h, &BBox::new(20.0, 16.0, 36.0, 28.0));
-        for y in 10..16 {
-            for x in 20..24 {
-                seed.set(x, y, true);
-            }
-        }
         let grasps = Grasps {
-            starts: vec![GraspEnd {
-                label: 0,
-                frame: 12,
-                bbox: seed.bbox().unwrap(),
-                mask: seed.to_coco(),
-            }],
+            starts: vec![held_seed(12, 20..24, 10..16)],
             ends: Vec::new(),
         };
         let go = |p: &HoldParams| {
@@ -2528,19 +2517,8 @@ mod tests {
                 wide_item(f, [x, 16.0, x + 16.0, 28.0])
             }))
             .collect();
-        let mut seed = Mask::from_box(w, h, &BBox::new(20.0, 16.0, 36.0, 28.0));
-        for y in 18..26 {
-            for x in 36..40 {
-                seed.set(x, y, true);
-            }
-        }
         let grasps = Grasps {
-            starts: vec![GraspEnd {
-                label: 0,
-                frame: 14,
-                bbox: seed.bbox().unwrap(),
-                mask: seed.to_coco(),
-            }],
+            starts: vec![held_seed(14, 36..40, 18..26)],
             ends: vec![GraspEnd {
                 label: 0,
                 frame: 21,
