@@ -90,6 +90,15 @@ pub struct HoldParams {
     /// 1: a hand carrying fast moves its seed off its own box in two frames (demo seed 1, put-down
     /// seed at 103 after 101). 0: no seed is trimmed.
     pub grasp_jump: u32,
+    /// In a hand's run that holds two objects' stretches, the noise seeds between them (seeds
+    /// that joined no object) belong to the stretch they chain to: each at most this many
+    /// frames from the next, boxes touching. The later stretch starts at the first seed of its
+    /// chain, the earlier one ends at the last of its own. A false positive between a put-down
+    /// and the next lift joins the two into one run, and the lift's first seeds, on the object
+    /// still at rest, are often noise: their tracks keep the whole object while the carried
+    /// seeds' keep a part (distractors/1's object 1: seeds 61–66 at rest, the stretch began at
+    /// 68, mid-air, so no lift anchor was found). 0: a stretch's ends are its own seeds.
+    pub grasp_chain: u32,
     /// An item whose box has under this share of the area of a still item's box (within
     /// `lookback` items on either side) and lies inside it is *shrunk*: the trackers kept only
     /// part of a resting object, often when a track with a partial mask joined the vote. It is
@@ -144,6 +153,23 @@ pub struct HoldParams {
     /// the reference with the most unchanged pixels rather than the highest share: a still
     /// part near the item is a reference too, and the fuller one is the object.
     pub anchor_refs: bool,
+    /// A still item whose box holds another object's item (at least half of that item's box)
+    /// in its frame is no reference for a shrunk item whose box holds none in its own: the
+    /// trackers spread the resting object over its neighbour, and the smaller item is the
+    /// object alone (synthetic sort/2's object 3 beside object 1 until frame 48: the spread
+    /// boxes of frames 0–47 outlast the right ones after, and the restore copied them into
+    /// frames 48–57). Anchors stay references. Off: any still item that outlasts it.
+    pub spread_refs: bool,
+    /// An item whose box holds another object's item, with no reference as a shrunk item, is
+    /// replaced like one by the nearest still item on either side (at any distance) that lies
+    /// inside it, holds no other object's item and has under `max_shrink` of its box: the
+    /// object alone, where the spread item is the object with its neighbour (sort/2's object 3,
+    /// frames 0–44, a box from 97 to 261 px for an object from 159 to 262). At least this share
+    /// of the reference must be unchanged, not `min_unchanged`: the object alone lies where it
+    /// was, so nearly all of it is (sort/2: 0.84–1.0), while a reference from a put-down with
+    /// the fingers in it passes at 0.5 (sequential/0's object 2: 0.50–0.54, a part of the
+    /// object for an item that step 4's claimed-piece cut would have mended). 0: off.
+    pub spread_items: f32,
 }
 
 impl Default for HoldParams {
@@ -166,6 +192,7 @@ impl Default for HoldParams {
             grasp_gap: 10,
             grasp_switch: 3,
             grasp_jump: 2,
+            grasp_chain: 2,
             max_shrink: 0.8,
             stray_share: 0.8,
             stray_margin: 0.5,
@@ -178,6 +205,8 @@ impl Default for HoldParams {
             lone_refs: true,
             lift_parts: true,
             anchor_refs: true,
+            spread_refs: true,
+            spread_items: 0.8,
         }
     }
 }
@@ -198,6 +227,7 @@ impl HoldParams {
                 ("max_shadow", self.max_shadow),
                 ("max_shrink", self.max_shrink),
                 ("stray_share", self.stray_share),
+                ("spread_items", self.spread_items),
                 ("place_cut", self.place_cut),
             ],
         )?;
@@ -248,13 +278,16 @@ pub struct HoldStats {
     pub ms: f64,
 }
 
-/// One object-frame without an item (or with a shrunk one, `replace`), and the items (indices)
-/// that may stand in for it.
+/// One object-frame without an item (or with a shrunk or spread one, `replace`), and the items
+/// (indices) that may stand in for it.
 struct Gap {
     frame: u32,
     label: u32,
     refs: Vec<usize>,
     replace: Option<usize>,
+    /// The item replaced is spread over a neighbour ([`HoldParams::spread_items`]): its
+    /// replacement may be smaller.
+    spread: bool,
 }
 
 /// How many of the frames next to `items[ids[k]]`, looking `dir` (−1: earlier frames, +1:
@@ -334,6 +367,7 @@ fn plan(
                 .collect();
             if !refs.is_empty() {
                 out.push(Gap {
+                    spread: false,
                     frame,
                     label,
                     refs,
@@ -387,7 +421,13 @@ fn shrunk(
         .collect();
     let holds = |k: usize, j: usize| {
         let (it, r) = (&items[ids[k]].bbox, &items[ids[j]].bbox);
+        // With `spread_refs`, a reference spread over a neighbour the item leaves out.
+        let spread = p.spread_refs
+            && !anchors.contains(&ids[j])
+            && holds_other(r, items[ids[j]].frame)
+            && !holds_other(it, items[ids[k]].frame);
         still[j]
+            && !spread
             && (anchors.contains(&ids[j])
                 || run[j] >= run[k]
                 || (p.lone_refs
@@ -415,13 +455,31 @@ fn shrunk(
                 }
             }
         }
+        let it = &items[ids[k]];
+        let mut spread = false;
+        if refs.is_empty() && p.spread_items > 0.0 && holds_other(&it.bbox, it.frame) {
+            // A spread item: the nearest still item on either side that is the object alone,
+            // inside it (at any distance: the trackers stay spread while the neighbour rests).
+            let alone = |j: usize| {
+                let r = &items[ids[j]];
+                still[j]
+                    && !holds_other(&r.bbox, r.frame)
+                    && !holds_other(&r.bbox, it.frame)
+                    && r.bbox.area() < p.max_shrink * it.bbox.area()
+                    && r.bbox.intersection(&it.bbox) >= 0.9 * r.bbox.area()
+            };
+            let before = (0..k).rev().find(|&j| alone(j));
+            let after = (k + 1..ids.len()).find(|&j| alone(j));
+            refs.extend(before.into_iter().chain(after).map(|j| ids[j]));
+            spread = !refs.is_empty();
+        }
         if !refs.is_empty() {
-            let it = &items[ids[k]];
             out.push(Gap {
                 frame: it.frame,
                 label: it.label,
                 refs,
                 replace: Some(ids[k]),
+                spread,
             });
         }
     }
@@ -672,6 +730,7 @@ pub fn grasps_of(
     max_gap: u32,
     switch: u32,
     jump: u32,
+    chain: u32,
 ) -> Result<Grasps> {
     let (w, h) = (set.video.width, set.video.height);
     let mut out = Grasps::default();
@@ -726,8 +785,27 @@ pub fn grasps_of(
                 }
             }
             join_switches(&mut stretches, |i| r[i].0, switch);
+            let linked = |i: usize| {
+                chain > 0
+                    && r[i + 1].0 <= r[i].0 + chain
+                    && r[i].1.bbox.intersection(&r[i + 1].1.bbox) > 0.0
+            };
+            // The noise seeds between two stretches: the earlier one's chain, then the later's.
+            let mut ends: Vec<(usize, usize)> = stretches.iter().map(|s| (s.1, s.2)).collect();
+            for j in 1..ends.len() {
+                let mut last = ends[j - 1].1;
+                while last + 1 < ends[j].0 && linked(last) {
+                    last += 1;
+                }
+                ends[j - 1].1 = last;
+                let mut first = ends[j].0;
+                while first > last + 1 && linked(first - 1) {
+                    first -= 1;
+                }
+                ends[j].0 = first;
+            }
             let n = stretches.len();
-            for (j, &(label, first, last)) in stretches.iter().enumerate() {
+            for (j, (&(label, _, _), &(first, last))) in stretches.iter().zip(&ends).enumerate() {
                 let first = if j == 0 { 0 } else { first };
                 let last = if j + 1 == n { r.len() - 1 } else { last };
                 out.starts.push(end(label, (r[first].0, r[first].1))?);
@@ -1429,7 +1507,12 @@ where
             } else {
                 share
             };
-            if share >= p.min_unchanged as f64 && best.as_ref().is_none_or(|b| score > b.3) {
+            let needed = if g.spread {
+                p.spread_items
+            } else {
+                p.min_unchanged
+            };
+            if share >= needed as f64 && best.as_ref().is_none_or(|b| score > b.3) {
                 best = Some((share, kept, r, score));
             }
         }
@@ -1464,8 +1547,9 @@ where
                     score: it.score * share as f32,
                 });
             }
-            // Only a gain: the unchanged part of the reference must reach past the item.
-            Some(i) if bbox.area() > items[i].bbox.area() => {
+            // Only a gain: the unchanged part of the reference must reach past the item, or,
+            // for a spread item, leave the neighbour out.
+            Some(i) if g.spread || bbox.area() > items[i].bbox.area() => {
                 let it = &items[i];
                 restored.push((
                     i,
@@ -2015,29 +2099,17 @@ mod tests {
         assert_eq!((st.lift_footprints, items.len()), (0, first.len()));
     }
 
-    #[test]
-    fn a_grasp_is_a_run_of_one_hands_seed_frames_named_after_its_kept_seeds() {
-        use crate::sodc::cluster::{ClusterParams, ObjectGroup, Unit};
+    /// Tracks of one point each at their seeds `(hand, seed frame, object of its unit (None: a
+    /// noise unit), box)`, and a clustering of two objects over them.
+    fn seeds_and_objects(
+        seeds: &[(Side, u32, Option<u32>, BBox)],
+    ) -> (TrackSet, crate::sodc::cluster::Clustering) {
+        use crate::sodc::cluster::{ClusterParams, Clustering, ObjectGroup, Unit};
         use crate::sodc::track::{Direction, SeedRef, Track, VideoRef};
-        // (hand, seed frame, object of its unit; None: a noise unit).
-        let seeds = [
-            (Side::Left, 10, None),
-            (Side::Left, 11, None),
-            (Side::Left, 12, Some(0)),
-            (Side::Left, 20, Some(0)),
-            (Side::Left, 24, None),
-            // 11 frames on: a new grasp, which puts object 0 down and takes object 1. The
-            // noise seed between them marks neither's end; the one after object 1 is its end.
-            (Side::Left, 35, Some(0)),
-            (Side::Left, 37, None),
-            (Side::Left, 40, Some(1)),
-            (Side::Left, 44, None),
-            (Side::Right, 15, Some(1)),
-        ];
         let tracks: Vec<Track> = seeds
             .iter()
             .enumerate()
-            .map(|(i, &(hand, f, _))| Track {
+            .map(|(i, &(hand, f, _, bbox))| Track {
                 id: i as u32,
                 seed: SeedRef {
                     frame: f,
@@ -2048,7 +2120,7 @@ mod tests {
                 direction: Direction::Forward,
                 points: vec![TrackPoint {
                     frame: f,
-                    bbox: BBox::new(f as f32, 0.0, f as f32 + 4.0, 4.0),
+                    bbox,
                     mask: None,
                     confidence: 1.0,
                 }],
@@ -2072,7 +2144,7 @@ mod tests {
         let units: Vec<Unit> = seeds
             .iter()
             .enumerate()
-            .map(|(i, &(_, f, o))| Unit {
+            .map(|(i, &(_, f, o, _))| Unit {
                 tracks: vec![i as u32],
                 seed_frame: f,
                 size: 1,
@@ -2102,28 +2174,96 @@ mod tests {
             objects,
             timings: Default::default(),
         };
+        (set, c)
+    }
+
+    #[test]
+    fn a_grasp_is_a_run_of_one_hands_seed_frames_named_after_its_kept_seeds() {
+        // (hand, seed frame, object of its unit; None: a noise unit).
+        let seeds = [
+            (Side::Left, 10, None),
+            (Side::Left, 11, None),
+            (Side::Left, 12, Some(0)),
+            (Side::Left, 20, Some(0)),
+            (Side::Left, 24, None),
+            // 11 frames on: a new grasp, which puts object 0 down and takes object 1. The
+            // noise seed between them marks neither's end; the one after object 1 is its end.
+            (Side::Left, 35, Some(0)),
+            (Side::Left, 37, None),
+            (Side::Left, 40, Some(1)),
+            (Side::Left, 44, None),
+            (Side::Right, 15, Some(1)),
+        ];
+        let seeds: Vec<_> = seeds
+            .iter()
+            .map(|&(hand, f, o)| (hand, f, o, BBox::new(f as f32, 0.0, f as f32 + 4.0, 4.0)))
+            .collect();
+        let (set, c) = seeds_and_objects(&seeds);
         let ends = |v: &[GraspEnd]| v.iter().map(|e| (e.label, e.frame)).collect::<Vec<_>>();
         // Objects 0 and 1 are 5 frames apart at 35 and 40: two grasps at the default switch
         // (3); one when 5 frames are too few to change objects, of object 0 (one seed each:
         // the earlier).
         for switch in [0, HoldParams::default().grasp_switch] {
-            let g = grasps_of(&set, &c, 10, switch, 0).unwrap();
+            let g = grasps_of(&set, &c, 10, switch, 0, 0).unwrap();
             assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 40), (1, 15)]);
             assert_eq!(ends(&g.ends), vec![(0, 24), (0, 35), (1, 44), (1, 15)]);
         }
         // With `grasp_jump` (2), the runs' last seeds at 24 and 44 come 4 frames after the seed
         // before, their boxes apart from its: the grasps end at 20 and 40.
-        let g = grasps_of(&set, &c, 10, 3, HoldParams::default().grasp_jump).unwrap();
+        let g = grasps_of(&set, &c, 10, 3, HoldParams::default().grasp_jump, 0).unwrap();
         assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 40), (1, 15)]);
         assert_eq!(ends(&g.ends), vec![(0, 20), (0, 35), (1, 40), (1, 15)]);
-        let g = grasps_of(&set, &c, 10, 6, 0).unwrap();
+        let g = grasps_of(&set, &c, 10, 6, 0, 0).unwrap();
         assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 15)]);
         assert_eq!(ends(&g.ends), vec![(0, 24), (0, 44), (1, 15)]);
-        let g = grasps_of(&set, &c, 10, 0, 0).unwrap();
+        let g = grasps_of(&set, &c, 10, 0, 0, 0).unwrap();
         let first = &g.starts[0];
         assert_eq!(first.bbox, BBox::new(10.0, 0.0, 14.0, 4.0));
         assert_eq!(Mask::from_coco(&first.mask).unwrap().area(), 16);
-        assert_eq!(grasps_of(&set, &c, 0, 0, 0).unwrap(), Grasps::default());
+        assert_eq!(grasps_of(&set, &c, 0, 0, 0, 0).unwrap(), Grasps::default());
+        // With `grasp_chain` (2), the noise seed at 37, 2 frames after object 0's at 35 and
+        // touching its box, ends object 0's grasp.
+        let g = grasps_of(&set, &c, 10, 3, 0, HoldParams::default().grasp_chain).unwrap();
+        assert_eq!(ends(&g.ends), vec![(0, 24), (0, 37), (1, 44), (1, 15)]);
+    }
+
+    #[test]
+    fn noise_seeds_between_two_objects_go_to_the_one_they_chain_to() {
+        // One hand's run: object 0 put down at 12 (x 10), a lift of object 1 seen first as
+        // noise at 16 and 18 (x 100, 101: the object still at rest), then its kept seeds from
+        // 20 on, carried away (x 104 on, 2 px a frame).
+        let at = |x: f32| BBox::new(x, 0.0, x + 20.0, 20.0);
+        let mut seeds = vec![
+            (Side::Left, 10, Some(0), at(10.0)),
+            (Side::Left, 12, Some(0), at(10.0)),
+            (Side::Left, 16, None, at(100.0)),
+            (Side::Left, 18, None, at(101.0)),
+        ];
+        seeds.extend((20..30).map(|f| (Side::Left, f, Some(1), at(104.0 + 2.0 * (f - 20) as f32))));
+        let (set, c) = seeds_and_objects(&seeds);
+        let firsts = |chain: u32| {
+            let g = grasps_of(&set, &c, 10, 3, 0, chain).unwrap();
+            let s: Vec<(u32, u32)> = g.starts.iter().map(|e| (e.label, e.frame)).collect();
+            let e: Vec<(u32, u32)> = g.ends.iter().map(|e| (e.label, e.frame)).collect();
+            (s, e)
+        };
+        // Without the chain, object 1's grasp starts mid-air at 20.
+        assert_eq!(firsts(0), (vec![(0, 10), (1, 20)], vec![(0, 12), (1, 29)]));
+        // With it, at the first noise seed: 16 → 18 → 20, 2 frames apart, boxes touching. The
+        // seed at 16 is 4 frames after object 0's last and far from it, so object 0 still
+        // ends at 12.
+        let (s, e) = firsts(HoldParams::default().grasp_chain);
+        assert_eq!(
+            (s.clone(), e),
+            (vec![(0, 10), (1, 16)], vec![(0, 12), (1, 29)])
+        );
+        let g = grasps_of(&set, &c, 10, 3, 0, 2).unwrap();
+        assert_eq!(g.starts[1].bbox, at(100.0));
+        // Boxes apart break the chain: the noise seed at 18 moved away from the one at 20.
+        seeds[3].3 = at(300.0);
+        let (set, c) = seeds_and_objects(&seeds);
+        let g = grasps_of(&set, &c, 10, 3, 0, 2).unwrap();
+        assert_eq!(g.starts[1].frame, 20);
     }
 
     #[test]
@@ -2487,18 +2627,100 @@ mod tests {
             object[5..].iter().map(|i| i.bbox).collect::<Vec<_>>()
         );
         // Another object's item inside the whole box (the trackers' merge of two neighbours):
-        // the run rule holds again.
+        // the run rule holds again. The whole boxes are spread items, and become the part
+        // (`spread_items`); without that, nothing changes.
         let neighbour = (0..15).map(|f| DatasetItem {
             label: 1,
             ..item(f, [OBJ[0] + 8.0, OBJ[1], OBJ[2], OBJ[3]])
         });
         let mut items: Vec<DatasetItem> = object.iter().cloned().chain(neighbour).collect();
+        let merged = items.clone();
         let st = run(&mut items, &frames);
+        assert_eq!((st.shrunk, st.restored), (5, 5));
+        assert_eq!(
+            later(&items),
+            object[5..].iter().map(|i| i.bbox).collect::<Vec<_>>()
+        );
+        let mut items = merged;
+        let st = run_with(
+            &mut items,
+            &frames,
+            &HoldParams {
+                spread_items: 0.0,
+                ..Default::default()
+            },
+        );
         assert_eq!((st.shrunk, st.restored), (0, 0));
         assert_eq!(
             later(&items),
             object[5..].iter().map(|i| i.bbox).collect::<Vec<_>>()
         );
+    }
+
+    #[test]
+    fn a_spread_item_is_no_reference_and_is_replaced_by_the_object_alone() {
+        // Frames 0–9: the object spread over its neighbour, whose item lies in its box; the
+        // neighbour is carried off at 10 (to the top left, a box a frame), and 10–14 hold the
+        // object alone (its left quarter here).
+        let frames: Vec<RgbImage> = (0..15).map(|_| frame(true, None)).collect();
+        let alone = [OBJ[0], OBJ[1], OBJ[0] + 4.0, OBJ[3]];
+        let items: Vec<DatasetItem> = (0..10)
+            .map(|f| item(f, OBJ))
+            .chain((10..15).map(|f| item(f, alone)))
+            .chain((0..15).map(|f| DatasetItem {
+                label: 1,
+                ..item(
+                    f,
+                    match f {
+                        0..10 => [OBJ[0] + 8.0, OBJ[1], OBJ[2], OBJ[3]],
+                        _ => {
+                            let x = 2.0 * (f - 10) as f32;
+                            [x, 0.0, x + 2.0, 2.0]
+                        }
+                    },
+                )
+            }))
+            .collect();
+        let boxes = |items: &[DatasetItem]| -> Vec<BBox> {
+            items
+                .iter()
+                .filter(|i| i.label == 0)
+                .map(|i| i.bbox)
+                .collect()
+        };
+        let (spread, alone) = (BBox::new(OBJ[0], OBJ[1], OBJ[2], OBJ[3]), boxes(&items)[10]);
+        let go = |p: HoldParams| {
+            let mut v = items.clone();
+            let st = run_with(&mut v, &frames, &p);
+            (boxes(&v), st.restored)
+        };
+        // By default every frame holds the object alone.
+        assert_eq!(go(HoldParams::default()), (vec![alone; 15], 10));
+        // Without the spread restore the spread boxes stay, and they restore nothing.
+        let (b, n) = go(HoldParams {
+            spread_items: 0.0,
+            ..Default::default()
+        });
+        assert_eq!(
+            (n, &b[..10], &b[10..]),
+            (0, &[spread; 10][..], &[alone; 5][..])
+        );
+        // Without either, the longer-lived spread box is the shrunk items' reference: the
+        // object alone becomes the spread box (sort/2's object 3, frames 48–57).
+        let (b, n) = go(HoldParams {
+            spread_items: 0.0,
+            spread_refs: false,
+            ..Default::default()
+        });
+        assert_eq!((n, b), (5, vec![spread; 15]));
+        // A share above 1 is named.
+        let err = HoldParams {
+            spread_items: 1.5,
+            ..Default::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert!(err.to_string().contains("spread_items"), "{err}");
     }
 
     #[test]

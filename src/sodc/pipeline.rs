@@ -368,6 +368,7 @@ where
         ap.hold.grasp_gap,
         ap.hold.grasp_switch,
         ap.hold.grasp_jump,
+        ap.hold.grasp_chain,
     )?;
     let mut hold = hold_from_frames(
         &mut asm.items,
