@@ -633,3 +633,57 @@ fn a_run_of_one_hands_seeds_that_no_group_claims_is_an_object_voted_on_near_its_
     assert_eq!(off.objects.len(), 1);
     assert!(matches!(off.units[20].discard, Some(Discard::Noise { .. })));
 }
+
+#[test]
+fn a_group_on_the_fingers_while_they_hold_something_follows_the_hand() {
+    use showtell::sodc::track::HandBox;
+    let (w, h) = (320u32, 240u32);
+    // The hand comes down, carries object A right 6 px a frame in frames 10–19 and leaves up.
+    let hand = |t: u32| {
+        let x = 6.0 * t.clamp(10, 19) as f32;
+        let y = 150.0 - 8.0 * (10u32.saturating_sub(t) + t.saturating_sub(19)) as f32;
+        BBox::new(x, y, x + 40.0, y + 40.0)
+    };
+    // A lies below the fingers (IoU with the hand box under 0.5) and rests before and after.
+    let a = |t: u32| {
+        let b = hand(t.clamp(10, 19));
+        BBox::new(b.x0, b.y0 + 30.0, b.x1, b.y1 + 30.0)
+    };
+    let mut tracks: Vec<Track> = (0..10)
+        .map(|i| masked_track(i, 10 + i, 0..40, (w, h), a))
+        .collect();
+    // Four false seeds on the fingers (frames 11–17): their trackers stay with the hand while
+    // it holds A, and on the table where it let go once it leaves.
+    let fingers = |t: u32| hand(t.clamp(10, 19));
+    tracks.extend((0..4).map(|k| masked_track(10 + k, 11 + 2 * k, 0..40, (w, h), fingers)));
+    let mut set = TrackSet::new(small_video(40, w, h), "fingers", tracks);
+    set.hands = (0..40)
+        .map(|t| HandBox {
+            frame: t,
+            side: None,
+            bbox: hand(t),
+        })
+        .collect();
+    let follows = |p: &ClusterParams| -> Vec<bool> {
+        let c = cluster(&set, p).unwrap();
+        (10..14)
+            .map(|u| matches!(c.units[u].discard, Some(Discard::FollowsHand { .. })))
+            .collect()
+    };
+    // On the hand in all of their seed frames' span (11–17), in under half of the 40 overall.
+    assert_eq!(follows(&ClusterParams::default()), vec![true; 4]);
+    let all_frames = ClusterParams {
+        hand_follow_seeds: false,
+        ..Default::default()
+    };
+    assert_eq!(follows(&all_frames), vec![false; 4]);
+    // A itself, under the hand but never on it, is kept either way.
+    for p in [ClusterParams::default(), all_frames] {
+        let c = cluster(&set, &p).unwrap();
+        assert!(
+            c.objects
+                .iter()
+                .any(|o| o.units == (0..10).collect::<Vec<u32>>())
+        );
+    }
+}

@@ -95,6 +95,15 @@ pub struct ClusterParams {
     /// follows the hand, not an object: false seeds on the hand agree with each other as well
     /// as real ones do. Held objects match the hand box only while held, and rarely at IoU 0.5.
     pub max_hand_follow: f64,
+    /// The share of [`ClusterParams::max_hand_follow`] is also taken over the frames from the
+    /// group's first seed to its last alone, and the larger counts. False seeds on the fingers
+    /// agree while the hand holds something and their trackers stay behind once it lets go,
+    /// so over the whole video they follow the hand in a fraction of their frames only
+    /// (synthetic distractors/1: five seeds on the fingers from frame 15 to 33, on the hand in
+    /// 0.84 of those frames and 0.2 of all, merged into object 0 as a part whose boxes held the
+    /// hand in frames 11–25). Every object's part in the 14 synthetic scenes of
+    /// docs/sodc/tracking.md matches a hand in none of its seed frames. Off: all frames only.
+    pub hand_follow_seeds: bool,
     /// Two kept groups whose most common step-3a cluster is the same one in at least this share
     /// of the frames where both have boxes are one object, split because some of its trackers
     /// were lost for part of the video (their Jaccard to the rest fell below eps); they are
@@ -147,6 +156,7 @@ impl Default for ClusterParams {
             min_group_tracks: 2,
             min_group_fraction: 0.2,
             max_hand_follow: 0.5,
+            hand_follow_seeds: true,
             duplicate_share: 0.5,
             nested_share: 0.5,
             nested_min_same: 0.05,
@@ -447,7 +457,12 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
         .max((params.min_group_fraction * largest as f64).ceil() as usize);
     let mut kept: Vec<Vec<u32>> = Vec::new();
     for g in groups {
-        let follow = hand_follow_share(set, &units, &g, &frame_labels);
+        let mut follow = hand_follow_share(set, &units, &g, &frame_labels, None);
+        if params.hand_follow_seeds {
+            let seeds = g.iter().map(|&u| units[u as usize].seed_frame);
+            let span = seeds.clone().min().zip(seeds.max());
+            follow = follow.max(hand_follow_share(set, &units, &g, &frame_labels, span));
+        }
         if follow >= params.max_hand_follow {
             for &u in &g {
                 units[u as usize].discard = Some(Discard::FollowsHand { share: follow });
@@ -704,13 +719,15 @@ fn mean_box(boxes: &[BBox]) -> Option<BBox> {
     }))
 }
 
-/// Share of the frames where group `g` has boxes in which its consensus box (the mean of its
-/// boxes in the most common step-3a cluster) has IoU ≥ 0.5 with a seen hand.
+/// Share of the frames where group `g` has boxes (within `span`, first and last frame, if
+/// given) in which its consensus box (the mean of its boxes in the most common step-3a cluster)
+/// has IoU ≥ 0.5 with a seen hand.
 fn hand_follow_share(
     set: &TrackSet,
     units: &[Unit],
     g: &[u32],
     frame_labels: &[Vec<(u32, i32)>],
+    span: Option<(u32, u32)>,
 ) -> f64 {
     if set.hands.is_empty() {
         return 0.0;
@@ -722,6 +739,9 @@ fn hand_follow_share(
     let in_group = group_tracks(set, units, g);
     let (mut frames, mut following) = (0usize, 0usize);
     for (f, fl) in frame_labels.iter().enumerate() {
+        if span.is_some_and(|(a, b)| (f as u32) < a || (f as u32) > b) {
+            continue;
+        }
         let mine: Vec<(u32, i32)> = fl
             .iter()
             .copied()
