@@ -170,6 +170,11 @@ pub struct HoldParams {
     /// the fingers in it passes at 0.5 (sequential/0's object 2: 0.50–0.54, a part of the
     /// object for an item that step 4's claimed-piece cut would have mended). 0: off.
     pub spread_items: f32,
+    /// A gap's still reference that is itself a shrunk item (see [`HoldParams::max_shrink`])
+    /// stands in by that item's own references: step 4c fills and restores in one pass, so
+    /// the fill would copy the part the restore replaces (distractors/1's object 1 under the
+    /// arm in frames 47–54: a 22×24 px part of a 98×87 px object). Off: the item as it was.
+    pub fill_restored: bool,
 }
 
 impl Default for HoldParams {
@@ -207,6 +212,7 @@ impl Default for HoldParams {
             anchor_refs: true,
             spread_refs: true,
             spread_items: 0.8,
+            fill_restored: true,
         }
     }
 }
@@ -288,6 +294,9 @@ struct Gap {
     /// The item replaced is spread over a neighbour ([`HoldParams::spread_items`]): its
     /// replacement may be smaller.
     spread: bool,
+    /// Take the reference with the most unchanged pixels, as for a shrunk item (a fill whose
+    /// references stand in for a shrunk one, [`HoldParams::fill_restored`]).
+    fullest: bool,
 }
 
 /// How many of the frames next to `items[ids[k]]`, looking `dir` (−1: earlier frames, +1:
@@ -368,6 +377,7 @@ fn plan(
             if !refs.is_empty() {
                 out.push(Gap {
                     spread: false,
+                    fullest: false,
                     frame,
                     label,
                     refs,
@@ -376,7 +386,27 @@ fn plan(
             }
         }
         if p.max_shrink > 0.0 {
+            let from = out.len();
             out.extend(shrunk(items, ids, anchors, &by_frame, p));
+            if p.fill_restored {
+                // A gap's reference that is itself shrunk stands in by its own references.
+                let of: HashMap<usize, Vec<usize>> = out[from..]
+                    .iter()
+                    .filter_map(|g| g.replace.map(|i| (i, g.refs.clone())))
+                    .collect();
+                for g in out.iter_mut().filter(|g| g.replace.is_none()) {
+                    let mut refs = Vec::new();
+                    for r in &g.refs {
+                        g.fullest |= of.contains_key(r);
+                        for &s in std::iter::once(r).chain(of.get(r).into_iter().flatten()) {
+                            if !refs.contains(&s) {
+                                refs.push(s);
+                            }
+                        }
+                    }
+                    g.refs = refs;
+                }
+            }
         }
     }
     out
@@ -480,6 +510,7 @@ fn shrunk(
                 refs,
                 replace: Some(ids[k]),
                 spread,
+                fullest: false,
             });
         }
     }
@@ -1502,7 +1533,7 @@ where
             }
             let share = same as f64 / total as f64;
             // A shrunk item takes the reference with the most unchanged pixels: the fuller one.
-            let score = if p.anchor_refs && g.replace.is_some() {
+            let score = if p.anchor_refs && (g.replace.is_some() || g.fullest) {
                 same as f64
             } else {
                 share
@@ -2655,6 +2686,30 @@ mod tests {
             later(&items),
             object[5..].iter().map(|i| i.bbox).collect::<Vec<_>>()
         );
+    }
+
+    #[test]
+    fn a_gap_next_to_shrunk_items_is_filled_from_their_own_reference() {
+        // Frames 0–4: the whole object; 5–9 and 11–14: its left quarter (shrunk); 10: no item.
+        let frames: Vec<RgbImage> = (0..15).map(|_| frame(true, None)).collect();
+        let part = [OBJ[0], OBJ[1], OBJ[0] + 4.0, OBJ[3]];
+        let items: Vec<DatasetItem> = (0..5)
+            .map(|f| item(f, OBJ))
+            .chain((5..15).filter(|&f| f != 10).map(|f| item(f, part)))
+            .collect();
+        let at_10 = |p: &HoldParams| {
+            let mut v = items.clone();
+            run_with(&mut v, &frames, p);
+            v.iter().find(|i| i.frame == 10).map(|i| i.bbox)
+        };
+        let whole = BBox::new(OBJ[0], OBJ[1], OBJ[2], OBJ[3]);
+        assert_eq!(at_10(&HoldParams::default()), Some(whole));
+        // Without it the gap copies its neighbours as they were before their restore.
+        let before = at_10(&HoldParams {
+            fill_restored: false,
+            ..Default::default()
+        });
+        assert_eq!(before, Some(item(10, part).bbox));
     }
 
     #[test]
