@@ -92,12 +92,13 @@ pub struct HoldParams {
     pub grasp_jump: u32,
     /// In a hand's run that holds two objects' stretches, the noise seeds between them (seeds
     /// that joined no object) belong to the stretch they chain to: each at most this many
-    /// frames from the next, boxes touching. The later stretch starts at the first seed of its
-    /// chain, the earlier one ends at the last of its own. A false positive between a put-down
-    /// and the next lift joins the two into one run, and the lift's first seeds, on the object
-    /// still at rest, are often noise: their tracks keep the whole object while the carried
-    /// seeds' keep a part (distractors/1's object 1: seeds 61–66 at rest, the stretch began at
-    /// 68, mid-air, so no lift anchor was found). 0: a stretch's ends are its own seeds.
+    /// frames from the next, boxes touching: the earlier stretch ends at the last seed of its
+    /// chain, then the later one starts at the first of its own. A false positive between a
+    /// put-down and the next lift joins the two into one run, and the lift's first seeds, on
+    /// the object still at rest, are often noise: their tracks keep the whole object while the
+    /// carried seeds' keep a part (distractors/1's object 1: seeds 61–66 at rest, the stretch
+    /// began at 68, mid-air, so no lift anchor was found). 0: a stretch's ends are its own
+    /// seeds.
     pub grasp_chain: u32,
     /// An item whose box has under this share of the area of a still item's box (within
     /// `lookback` items on either side) and lies inside it is *shrunk*: the trackers kept only
@@ -171,9 +172,11 @@ pub struct HoldParams {
     /// object for an item that step 4's claimed-piece cut would have mended). 0: off.
     pub spread_items: f32,
     /// A gap's still reference that is itself a shrunk item (see [`HoldParams::max_shrink`])
-    /// stands in by that item's own references: step 4c fills and restores in one pass, so
-    /// the fill would copy the part the restore replaces (distractors/1's object 1 under the
-    /// arm in frames 47–54: a 22×24 px part of a 98×87 px object). Off: the item as it was.
+    /// also brings that item's own references, and the gap takes the one with the most
+    /// unchanged pixels: step 4c fills and restores in one pass, so the fill would copy the part
+    /// the restore replaces (distractors/1's object 1 under the arm in frames 47–54: a 22×24 px
+    /// part of a 98×87 px object). The item stays a candidate: its references alone left
+    /// partial/0 without 54 items. Off: the item as it was, the highest share winning.
     pub fill_restored: bool,
 }
 
@@ -389,7 +392,7 @@ fn plan(
             let from = out.len();
             out.extend(shrunk(items, ids, anchors, &by_frame, p));
             if p.fill_restored {
-                // A gap's reference that is itself shrunk stands in by its own references.
+                // A gap's reference that is itself shrunk brings its own references too.
                 let of: HashMap<usize, Vec<usize>> = out[from..]
                     .iter()
                     .filter_map(|g| g.replace.map(|i| (i, g.refs.clone())))
@@ -754,7 +757,8 @@ impl Grasps {
 /// of its last. A hand that puts one object down and takes the next within `max_gap` frames
 /// makes one run: it is cut where the seeds' object changes, and inside the run only seeds that
 /// joined an object mark a grasp's ends (noise seeds there are as often the empty hand leaving
-/// one object as the first touch of the next). Seeds without a hand side form their own runs.
+/// one object as the first touch of the next), and those that chain to one (`chain`, see
+/// [`HoldParams::grasp_chain`]). Seeds without a hand side form their own runs.
 pub fn grasps_of(
     set: &TrackSet,
     c: &Clustering,
@@ -2690,7 +2694,7 @@ mod tests {
 
     #[test]
     fn a_gap_next_to_shrunk_items_is_filled_from_their_own_reference() {
-        // Frames 0–4: the whole object; 5–9 and 11–14: its left quarter (shrunk); 10: no item.
+        // Frames 0–4: the whole object; 5–9 and 11–14: its left quarter (shrunk); 10: none.
         let frames: Vec<RgbImage> = (0..15).map(|_| frame(true, None)).collect();
         let part = [OBJ[0], OBJ[1], OBJ[0] + 4.0, OBJ[3]];
         let items: Vec<DatasetItem> = (0..5)
