@@ -3,8 +3,12 @@
 //! The decoder graph ends in a Resize whose size comes from an input, which tract cannot plan;
 //! it is cut at `low_res_masks` / `iou_predictions` and the 256×256 logits are upsampled here as
 //! SAM's `postprocess_masks` does: bilinear to the padded 1024 frame, crop the valid part,
-//! bilinear to the image size. The exported decoder returns one mask (its best by predicted
-//! IoU), so there is no multimask output to expose.
+//! bilinear to the image size. The export ends in SAM's `select_masks`: with more than two
+//! prompt points it returns the single-mask token's answer, with fewer the best of the three
+//! multimask ones by predicted IoU. The four answers exist before that choice
+//! (`/Reshape_9_output_0`, `/iou_prediction_head/layers.2/Gemm_output_0`) and tract runs a plan
+//! cut there; they are not exposed, since choosing among them did not help step 4b
+//! (docs/sodc/tracking.md, stop 36).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
