@@ -457,12 +457,14 @@ pub fn cluster(set: &TrackSet, params: &ClusterParams) -> Result<Clustering> {
         .max((params.min_group_fraction * largest as f64).ceil() as usize);
     let mut kept: Vec<Vec<u32>> = Vec::new();
     for g in groups {
-        let mut follow = hand_follow_share(set, &units, &g, &frame_labels, None);
-        if params.hand_follow_seeds {
-            let seeds = g.iter().map(|&u| units[u as usize].seed_frame);
-            let span = seeds.clone().min().zip(seeds.max());
-            follow = follow.max(hand_follow_share(set, &units, &g, &frame_labels, span));
-        }
+        let seeds = g.iter().map(|&u| units[u as usize].seed_frame);
+        let span = seeds.clone().min().zip(seeds.max());
+        let (all, within) = hand_follow_share(set, &units, &g, &frame_labels, span);
+        let follow = if params.hand_follow_seeds {
+            all.max(within)
+        } else {
+            all
+        };
         if follow >= params.max_hand_follow {
             for &u in &g {
                 units[u as usize].discard = Some(Discard::FollowsHand { share: follow });
@@ -719,29 +721,28 @@ fn mean_box(boxes: &[BBox]) -> Option<BBox> {
     }))
 }
 
-/// Share of the frames where group `g` has boxes (within `span`, first and last frame, if
-/// given) in which its consensus box (the mean of its boxes in the most common step-3a cluster)
-/// has IoU ≥ 0.5 with a seen hand.
+/// Share of the frames where group `g` has boxes in which its consensus box (the mean of its
+/// boxes in the most common step-3a cluster) has IoU ≥ 0.5 with a seen hand: over all of them,
+/// and over those within `span` (first and last frame; none: no frame).
 fn hand_follow_share(
     set: &TrackSet,
     units: &[Unit],
     g: &[u32],
     frame_labels: &[Vec<(u32, i32)>],
     span: Option<(u32, u32)>,
-) -> f64 {
+) -> (f64, f64) {
     if set.hands.is_empty() {
-        return 0.0;
+        return (0.0, 0.0);
     }
     let mut hands: Vec<Vec<BBox>> = vec![Vec::new(); frame_labels.len()];
     for h in &set.hands {
         hands[h.frame as usize].push(h.bbox);
     }
     let in_group = group_tracks(set, units, g);
-    let (mut frames, mut following) = (0usize, 0usize);
+    // (frames, following) over all frames and within the span.
+    let (mut all, mut within) = ((0usize, 0usize), (0usize, 0usize));
     for (f, fl) in frame_labels.iter().enumerate() {
-        if span.is_some_and(|(a, b)| (f as u32) < a || (f as u32) > b) {
-            continue;
-        }
+        let inside = span.is_some_and(|(a, b)| (a..=b).contains(&(f as u32)));
         let mine: Vec<(u32, i32)> = fl
             .iter()
             .copied()
@@ -750,7 +751,6 @@ fn hand_follow_share(
         if mine.is_empty() {
             continue;
         }
-        frames += 1;
         let mut labels: Vec<i32> = mine.iter().map(|m| m.1).collect();
         labels.sort_unstable();
         let (mut best, mut best_n, mut i) = (labels[0], 0, 0);
@@ -767,15 +767,20 @@ fn hand_follow_share(
             .filter_map(|m| set.tracks[m.0 as usize].point_at(f as u32).map(|p| p.bbox))
             .collect();
         let mean = mean_box(&boxes).unwrap_or_default();
-        if hands[f].iter().any(|h| h.iou(&mean) >= 0.5) {
-            following += 1;
+        let on_hand = usize::from(hands[f].iter().any(|h| h.iou(&mean) >= 0.5));
+        all = (all.0 + 1, all.1 + on_hand);
+        if inside {
+            within = (within.0 + 1, within.1 + on_hand);
         }
     }
-    if frames == 0 {
-        0.0
-    } else {
-        following as f64 / frames as f64
-    }
+    let share = |(frames, following): (usize, usize)| {
+        if frames == 0 {
+            0.0
+        } else {
+            following as f64 / frames as f64
+        }
+    };
+    (share(all), share(within))
 }
 
 /// Neighbourhoods under IoU ≥ `iou_min`.

@@ -454,18 +454,14 @@ fn shrunk(
         .collect();
     let holds = |k: usize, j: usize| {
         let (it, r) = (&items[ids[k]].bbox, &items[ids[j]].bbox);
+        let anchor = anchors.contains(&ids[j]);
+        let (fj, fk) = (items[ids[j]].frame, items[ids[k]].frame);
+        let r_holds = holds_other(r, fj);
         // With `spread_refs`, a reference spread over a neighbour the item leaves out.
-        let spread = p.spread_refs
-            && !anchors.contains(&ids[j])
-            && holds_other(r, items[ids[j]].frame)
-            && !holds_other(it, items[ids[k]].frame);
+        let spread = p.spread_refs && !anchor && r_holds && !holds_other(it, fk);
         still[j]
             && !spread
-            && (anchors.contains(&ids[j])
-                || run[j] >= run[k]
-                || (p.lone_refs
-                    && !holds_other(r, items[ids[j]].frame)
-                    && !holds_other(r, items[ids[k]].frame)))
+            && (anchor || run[j] >= run[k] || (p.lone_refs && !r_holds && !holds_other(r, fk)))
             && it.area() < p.max_shrink * r.area()
             && it.intersection(r) >= 0.9 * it.area()
     };
@@ -752,21 +748,16 @@ impl Grasps {
     }
 }
 
-/// The grasps of `set`'s seeds: per hand, runs of seed frames at most `max_gap` apart. A run's
-/// start belongs to the object of its first seed that joined an object, its end to the object
-/// of its last. A hand that puts one object down and takes the next within `max_gap` frames
-/// makes one run: it is cut where the seeds' object changes, and inside the run only seeds that
-/// joined an object mark a grasp's ends (noise seeds there are as often the empty hand leaving
-/// one object as the first touch of the next), and those that chain to one (`chain`, see
-/// [`HoldParams::grasp_chain`]). Seeds without a hand side form their own runs.
-pub fn grasps_of(
-    set: &TrackSet,
-    c: &Clustering,
-    max_gap: u32,
-    switch: u32,
-    jump: u32,
-    chain: u32,
-) -> Result<Grasps> {
+/// The grasps of `set`'s seeds: per hand, runs of seed frames at most `grasp_gap` apart. A
+/// run's start belongs to the object of its first seed that joined an object, its end to the
+/// object of its last. A hand that puts one object down and takes the next within `grasp_gap`
+/// frames makes one run: it is cut where the seeds' object changes (`grasp_switch`), and inside
+/// the run only seeds that joined an object mark a grasp's ends (noise seeds there are as often
+/// the empty hand leaving one object as the first touch of the next), and those that chain to
+/// one ([`HoldParams::grasp_chain`]); a run's end seed that jumps away does not
+/// ([`HoldParams::grasp_jump`]). Seeds without a hand side form their own runs.
+pub fn grasps_of(set: &TrackSet, c: &Clustering, p: &HoldParams) -> Result<Grasps> {
+    let (max_gap, switch, jump, chain) = (p.grasp_gap, p.grasp_switch, p.grasp_jump, p.grasp_chain);
     let (w, h) = (set.video.width, set.video.height);
     let mut out = Grasps::default();
     if max_gap == 0 {
@@ -2212,6 +2203,17 @@ mod tests {
         (set, c)
     }
 
+    /// Parameters for [`grasps_of`]: gap, switch, jump, chain.
+    fn gp(grasp_gap: u32, grasp_switch: u32, grasp_jump: u32, grasp_chain: u32) -> HoldParams {
+        HoldParams {
+            grasp_gap,
+            grasp_switch,
+            grasp_jump,
+            grasp_chain,
+            ..Default::default()
+        }
+    }
+
     #[test]
     fn a_grasp_is_a_run_of_one_hands_seed_frames_named_after_its_kept_seeds() {
         // (hand, seed frame, object of its unit; None: a noise unit).
@@ -2239,26 +2241,29 @@ mod tests {
         // (3); one when 5 frames are too few to change objects, of object 0 (one seed each:
         // the earlier).
         for switch in [0, HoldParams::default().grasp_switch] {
-            let g = grasps_of(&set, &c, 10, switch, 0, 0).unwrap();
+            let g = grasps_of(&set, &c, &gp(10, switch, 0, 0)).unwrap();
             assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 40), (1, 15)]);
             assert_eq!(ends(&g.ends), vec![(0, 24), (0, 35), (1, 44), (1, 15)]);
         }
         // With `grasp_jump` (2), the runs' last seeds at 24 and 44 come 4 frames after the seed
         // before, their boxes apart from its: the grasps end at 20 and 40.
-        let g = grasps_of(&set, &c, 10, 3, HoldParams::default().grasp_jump, 0).unwrap();
+        let g = grasps_of(&set, &c, &gp(10, 3, HoldParams::default().grasp_jump, 0)).unwrap();
         assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 40), (1, 15)]);
         assert_eq!(ends(&g.ends), vec![(0, 20), (0, 35), (1, 40), (1, 15)]);
-        let g = grasps_of(&set, &c, 10, 6, 0, 0).unwrap();
+        let g = grasps_of(&set, &c, &gp(10, 6, 0, 0)).unwrap();
         assert_eq!(ends(&g.starts), vec![(0, 10), (0, 35), (1, 15)]);
         assert_eq!(ends(&g.ends), vec![(0, 24), (0, 44), (1, 15)]);
-        let g = grasps_of(&set, &c, 10, 0, 0, 0).unwrap();
+        let g = grasps_of(&set, &c, &gp(10, 0, 0, 0)).unwrap();
         let first = &g.starts[0];
         assert_eq!(first.bbox, BBox::new(10.0, 0.0, 14.0, 4.0));
         assert_eq!(Mask::from_coco(&first.mask).unwrap().area(), 16);
-        assert_eq!(grasps_of(&set, &c, 0, 0, 0, 0).unwrap(), Grasps::default());
+        assert_eq!(
+            grasps_of(&set, &c, &gp(0, 0, 0, 0)).unwrap(),
+            Grasps::default()
+        );
         // With `grasp_chain` (2), the noise seed at 37, 2 frames after object 0's at 35 and
         // touching its box, ends object 0's grasp.
-        let g = grasps_of(&set, &c, 10, 3, 0, HoldParams::default().grasp_chain).unwrap();
+        let g = grasps_of(&set, &c, &gp(10, 3, 0, HoldParams::default().grasp_chain)).unwrap();
         assert_eq!(ends(&g.ends), vec![(0, 24), (0, 37), (1, 44), (1, 15)]);
     }
 
@@ -2277,7 +2282,7 @@ mod tests {
         seeds.extend((20..30).map(|f| (Side::Left, f, Some(1), at(104.0 + 2.0 * (f - 20) as f32))));
         let (set, c) = seeds_and_objects(&seeds);
         let firsts = |chain: u32| {
-            let g = grasps_of(&set, &c, 10, 3, 0, chain).unwrap();
+            let g = grasps_of(&set, &c, &gp(10, 3, 0, chain)).unwrap();
             let s: Vec<(u32, u32)> = g.starts.iter().map(|e| (e.label, e.frame)).collect();
             let e: Vec<(u32, u32)> = g.ends.iter().map(|e| (e.label, e.frame)).collect();
             (s, e)
@@ -2292,12 +2297,12 @@ mod tests {
             (s.clone(), e),
             (vec![(0, 10), (1, 16)], vec![(0, 12), (1, 29)])
         );
-        let g = grasps_of(&set, &c, 10, 3, 0, 2).unwrap();
+        let g = grasps_of(&set, &c, &gp(10, 3, 0, 2)).unwrap();
         assert_eq!(g.starts[1].bbox, at(100.0));
         // Boxes apart break the chain: the noise seed at 18 moved away from the one at 20.
         seeds[3].3 = at(300.0);
         let (set, c) = seeds_and_objects(&seeds);
-        let g = grasps_of(&set, &c, 10, 3, 0, 2).unwrap();
+        let g = grasps_of(&set, &c, &gp(10, 3, 0, 2)).unwrap();
         assert_eq!(g.starts[1].frame, 20);
     }
 
@@ -2634,6 +2639,7 @@ mod tests {
             .chain((5..15).map(|f| item(f, part)))
             .collect();
         let whole = BBox::new(OBJ[0], OBJ[1], OBJ[2], OBJ[3]);
+        let parts: Vec<BBox> = object[5..].iter().map(|i| i.bbox).collect();
         let later = |items: &[DatasetItem]| -> Vec<BBox> {
             items
                 .iter()
@@ -2657,10 +2663,7 @@ mod tests {
             },
         );
         assert_eq!((st.shrunk, st.restored), (0, 0));
-        assert_eq!(
-            later(&items),
-            object[5..].iter().map(|i| i.bbox).collect::<Vec<_>>()
-        );
+        assert_eq!(later(&items), parts);
         // Another object's item inside the whole box (the trackers' merge of two neighbours):
         // the run rule holds again. The whole boxes are spread items, and become the part
         // (`spread_items`); without that, nothing changes.
@@ -2672,10 +2675,7 @@ mod tests {
         let merged = items.clone();
         let st = run(&mut items, &frames);
         assert_eq!((st.shrunk, st.restored), (5, 5));
-        assert_eq!(
-            later(&items),
-            object[5..].iter().map(|i| i.bbox).collect::<Vec<_>>()
-        );
+        assert_eq!(later(&items), parts);
         let mut items = merged;
         let st = run_with(
             &mut items,
@@ -2686,10 +2686,7 @@ mod tests {
             },
         );
         assert_eq!((st.shrunk, st.restored), (0, 0));
-        assert_eq!(
-            later(&items),
-            object[5..].iter().map(|i| i.bbox).collect::<Vec<_>>()
-        );
+        assert_eq!(later(&items), parts);
     }
 
     #[test]

@@ -362,14 +362,7 @@ where
     )?;
     let t_refine = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let grasps = super::hold::grasps_of(
-        tracks,
-        c,
-        ap.hold.grasp_gap,
-        ap.hold.grasp_switch,
-        ap.hold.grasp_jump,
-        ap.hold.grasp_chain,
-    )?;
+    let grasps = super::hold::grasps_of(tracks, c, &ap.hold)?;
     let mut hold = hold_from_frames(
         &mut asm.items,
         &grasps,
